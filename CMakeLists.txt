@@ -1,0 +1,69 @@
+cmake_minimum_required(VERSION 3.20)
+project(gcrl VERSION 0.1.0 DESCRIPTION "Goal-conditioned RL with transformer policies, header-only C++20"
+        LANGUAGES CXX)
+
+option(GCRL_BUILD_TESTS "Build the doctest unit tests" ${PROJECT_IS_TOP_LEVEL})
+option(GCRL_BUILD_EXAMPLES "Build the example programs (gcsl, ...)" ${PROJECT_IS_TOP_LEVEL})
+option(GCRL_BUILD_BENCHMARKS "Build the Google Benchmark microbenchmarks" ${PROJECT_IS_TOP_LEVEL})
+option(GCRL_NATIVE "Compile the project's own programs for this processor (-march=native)" ON)
+option(GCRL_SANITIZE "Build the project's own programs with AddressSanitizer + UBSan" OFF)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(mujoco REQUIRED)
+find_package(Threads REQUIRED)
+
+# ---- the library: one INTERFACE target ---------------------------------------------
+add_library(gcrl INTERFACE)
+add_library(gcrl::gcrl ALIAS gcrl)
+target_include_directories(gcrl INTERFACE
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_compile_features(gcrl INTERFACE cxx_std_20)
+target_link_libraries(gcrl INTERFACE Eigen3::Eigen mujoco::mujoco Threads::Threads)
+
+install(DIRECTORY include/gcrl DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(TARGETS gcrl EXPORT gcrlTargets)
+set(gcrl_cmake_dir ${CMAKE_INSTALL_LIBDIR}/cmake/gcrl)
+install(EXPORT gcrlTargets NAMESPACE gcrl:: DESTINATION ${gcrl_cmake_dir})
+configure_package_config_file(cmake/gcrlConfig.cmake.in ${PROJECT_BINARY_DIR}/gcrlConfig.cmake
+  INSTALL_DESTINATION ${gcrl_cmake_dir})
+# Header-only and architecture-independent, but it pins its dependencies' ABI: keep it per arch.
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/gcrlConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion)
+install(FILES ${PROJECT_BINARY_DIR}/gcrlConfig.cmake ${PROJECT_BINARY_DIR}/gcrlConfigVersion.cmake
+  DESTINATION ${gcrl_cmake_dir})
+
+# ---- the project's own programs: warnings are errors ------------------------------
+add_library(gcrl_project_options INTERFACE)
+target_compile_options(gcrl_project_options INTERFACE -Wall -Wextra -Wpedantic -Werror)
+# GCC 12 false positives inside system headers at -O3 with AVX-512: Eigen's packet ops
+# through _mm512_undefined_ps (GCC bug 105593) and std::string concatenation (GCC bug 105329).
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
+  target_compile_options(gcrl_project_options INTERFACE -Wno-maybe-uninitialized -Wno-restrict)
+endif()
+if(GCRL_NATIVE)
+  target_compile_options(gcrl_project_options INTERFACE -march=native)
+endif()
+if(GCRL_SANITIZE)
+  target_compile_options(gcrl_project_options INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer
+                         -fno-sanitize-recover=undefined)
+  target_link_options(gcrl_project_options INTERFACE -fsanitize=address,undefined)
+endif()
+
+if(GCRL_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
+if(GCRL_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(GCRL_BUILD_BENCHMARKS)
+  add_subdirectory(benchmarks)
+endif()

@@ -1,0 +1,9 @@
+find_package(benchmark REQUIRED)
+
+function(gcrl_benchmark name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE gcrl::gcrl gcrl_project_options benchmark::benchmark_main)
+endfunction()
+
+gcrl_benchmark(bench_gemm bench_gemm.cpp)
+gcrl_benchmark(bench_env bench_env.cpp)

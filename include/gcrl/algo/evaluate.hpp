@@ -1,0 +1,101 @@
+// Evaluation of a goal-conditioned policy: N episodes toward sampled goals, actions chosen
+// greedily; success when the final state's goal distance is below the environment's
+// threshold (GCSL's "Eval success ratio" and "Eval avg final dist"). It also measures
+// how varied the policy's behaviour is, which exposes a collapse to one constant action.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+
+#include "gcrl/algo/gcsl_policy.hpp"
+#include "gcrl/core/random.hpp"
+#include "gcrl/env/goal_env.hpp"
+
+namespace gcrl::algo {
+
+struct EvaluationResult {
+  double success_ratio = 0.0;
+  double final_distance = 0.0;
+  double action_entropy = 0.0;    // mean entropy (nats) of the policy's action distribution
+  double top_action_share = 0.0;  // share of the most frequent action among those taken
+  int episodes = 0;
+};
+
+namespace detail {
+template <class Derived>
+double entropy_of_logits(const Eigen::MatrixBase<Derived>& logits) {
+  const double max_logit = double(logits.maxCoeff());
+  double total = 0.0, weighted = 0.0;
+  for (Eigen::Index i = 0; i < logits.size(); ++i) {
+    const double shifted = double(logits(i)) - max_logit;
+    const double e = std::exp(shifted);
+    total += e;
+    weighted += e * shifted;
+  }
+  return std::log(total) - weighted / total;
+}
+}  // namespace detail
+
+// Runs `episodes` greedy episodes of `horizon` steps. The rng draws the goals and starts.
+template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy>
+EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, Rng& rng) {
+  EvaluationResult result;
+  std::array<std::int64_t, Env::num_actions> counts{};
+  std::int64_t decisions = 0;
+  double entropy_sum = 0.0;
+  int successes = 0;
+  double distance_sum = 0.0;
+  for (int episode = 0; episode < episodes; ++episode) {
+    const auto goal = env.sample_goal(rng);
+    auto observation = env.reset(rng);
+    policy.reset_episode();
+    for (int t = 0; t < horizon; ++t) {
+      const auto& logits = policy.logits(observation, goal);
+      entropy_sum += detail::entropy_of_logits(logits);
+      Eigen::Index action = 0;
+      logits.maxCoeff(&action);
+      ++counts[std::size_t(action)];
+      ++decisions;
+      observation = env.step(static_cast<int>(action)).observation;
+    }
+    const double distance = Env::goal_distance(Env::achieved_goal(observation), goal);
+    distance_sum += distance;
+    if (distance < Env::success_threshold) ++successes;
+  }
+  result.episodes = episodes;
+  if (episodes > 0) {
+    result.success_ratio = double(successes) / episodes;
+    result.final_distance = distance_sum / episodes;
+    result.action_entropy = entropy_sum / double(decisions);
+    result.top_action_share = double(*std::max_element(counts.begin(), counts.end())) / double(decisions);
+  }
+  return result;
+}
+
+// The same measure for a policy that acts uniformly at random: the baseline to beat.
+template <env::DiscreteGoalEnv Env>
+EvaluationResult evaluate_random(Env& env, int episodes, int horizon, Rng& rng) {
+  EvaluationResult result;
+  int successes = 0;
+  double distance_sum = 0.0;
+  for (int episode = 0; episode < episodes; ++episode) {
+    const auto goal = env.sample_goal(rng);
+    auto observation = env.reset(rng);
+    for (int t = 0; t < horizon; ++t)
+      observation = env.step(static_cast<int>(rng.below(Env::num_actions))).observation;
+    const double distance = Env::goal_distance(Env::achieved_goal(observation), goal);
+    distance_sum += distance;
+    if (distance < Env::success_threshold) ++successes;
+  }
+  result.episodes = episodes;
+  if (episodes > 0) {
+    result.success_ratio = double(successes) / episodes;
+    result.final_distance = distance_sum / episodes;
+    result.action_entropy = std::log(double(Env::num_actions));
+    result.top_action_share = 1.0 / Env::num_actions;
+  }
+  return result;
+}
+
+}  // namespace gcrl::algo

@@ -1,0 +1,268 @@
+// GCSL: goal-conditioned supervised learning (Ghosh et al., ICLR 2021). The agent collects
+// fixed-length episodes toward sampled goals, keeps them in a FIFO buffer of trajectories,
+// and trains π(a | s, g) by maximum likelihood on hindsight-relabelled tuples
+// (s_{t_s}, φ(s_{t_g}), a_{t_s}). No reward is used. Defaults are those of the reference
+// implementation (SPEC.md, Arc 1).
+#pragma once
+
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "gcrl/algo/evaluate.hpp"
+#include "gcrl/algo/gcsl_policy.hpp"
+#include "gcrl/algo/hindsight.hpp"
+#include "gcrl/algo/training_events.hpp"
+#include "gcrl/algo/trajectory_buffer.hpp"
+#include "gcrl/core/error.hpp"
+#include "gcrl/core/goal_conditioned_batch.hpp"
+#include "gcrl/core/random.hpp"
+#include "gcrl/core/safetensors.hpp"
+#include "gcrl/env/goal_env.hpp"
+#include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/gradient_clipping.hpp"
+
+namespace gcrl::algo::gcsl {
+
+struct Config {
+  std::int64_t total_steps = 200'000;     // environment steps
+  int horizon = 50;                        // steps per episode; episodes never end early
+  int buffer_capacity = 20'000;            // trajectories
+  int batch_size = 256;
+  double learning_rate = 5e-4;             // Adam, PyTorch defaults otherwise
+  std::int64_t start_policy_steps = 1'000; // updates begin once more than this many steps are collected
+  std::int64_t explore_steps = 10'000;     // uniform random actions before this many steps
+  int updates_per_episode = 50;            // gradient steps after each episode
+  // After the random phase: sample the softmax (the report's GCSL runs) or take the argmax
+  // (the original GCSL code).
+  ActionMode collection = ActionMode::Sample;
+  std::int64_t eval_every = 2'000;
+  int eval_episodes = 50;
+  double max_gradient_norm = 0.0;          // 0: no clipping
+
+  void validate() const {
+    auto require = [](bool ok, const char* what) {
+      if (!ok) throw Error(std::string("invalid GCSL config: ") + what);
+    };
+    require(total_steps > 0, "total_steps must be positive");
+    require(horizon >= 2, "horizon must be at least 2");
+    require(buffer_capacity > 0, "buffer_capacity must be positive");
+    require(batch_size > 0, "batch_size must be positive");
+    require(learning_rate > 0 && std::isfinite(learning_rate), "learning_rate must be positive");
+    require(start_policy_steps >= 0 && explore_steps >= 0, "step thresholds must be non-negative");
+    require(updates_per_episode >= 0, "updates_per_episode must be non-negative");
+    require(eval_every > 0, "eval_every must be positive");
+    require(eval_episodes > 0, "eval_episodes must be positive");
+    require(max_gradient_norm >= 0, "max_gradient_norm must be non-negative");
+  }
+};
+
+// Everything a run owns besides the environment and the policy: the buffer, the
+// optimizer, the random streams and the counters. save() and load() make a checkpoint of
+// all of it (with the policy's weights), so a resumed run continues exactly.
+template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy>
+class Run {
+ public:
+  using S = typename Policy::Scalar;
+  static constexpr int format_version = 1;
+
+  Run(Policy& policy, const Config& config, Rng& rng)
+      : policy_(policy), config_(config), rng_(rng), evaluation_rng_(rng.split()),
+        buffer_(config.buffer_capacity, config.horizon),
+        optimizer_(policy.parameters(), nn::AdamConfig{config.learning_rate, 0.9, 0.999, 1e-8, 0.0}) {}
+
+  std::int64_t step = 0;
+  std::int64_t episodes = 0;
+  std::int64_t gradient_steps = 0;
+  std::int64_t next_evaluation = 0;
+  double wall_seconds_before = 0.0;  // of earlier sessions of a resumed run
+  double loss_sum = 0.0;             // since the previous evaluation
+  std::int64_t loss_count = 0;
+
+  Rng& rng() { return rng_; }
+  Rng& evaluation_rng() { return evaluation_rng_; }
+  TrajectoryBuffer<Env::obs_dim>& buffer() { return buffer_; }
+  nn::Adam<S>& optimizer() { return optimizer_; }
+
+  void save(const std::filesystem::path& path) const {
+    SafetensorsWriter writer;
+    writer.add_metadata("format", "gcrl.gcsl.run");
+    writer.add_metadata("format_version", std::to_string(format_version));
+    for (const auto& tensor : policy_.parameters().tensors())
+      writer.add("policy." + tensor.name, tensor.shape, policy_.parameters().value_of(tensor));
+    writer.add("optimizer.first_moment", {std::int64_t(optimizer_.first_moment().size())}, optimizer_.first_moment());
+    writer.add("optimizer.second_moment", {std::int64_t(optimizer_.second_moment().size())},
+               optimizer_.second_moment());
+    buffer_.write(writer, "buffer.");
+    const auto& a = rng_.state();
+    const auto& b = evaluation_rng_.state();
+    writer.add("rng", {2, 4}, std::vector<std::uint64_t>{a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]});
+    writer.add("counters", {6}, std::vector<std::int64_t>{step, episodes, gradient_steps, next_evaluation,
+                                                          optimizer_.steps(), loss_count});
+    writer.add("reals", {2}, std::vector<double>{wall_seconds_before + session_seconds(), loss_sum});
+    writer.add("config", {4}, std::vector<std::int64_t>{config_.horizon, config_.buffer_capacity, config_.batch_size,
+                                                        Policy::num_actions});
+    writer.save(path);
+  }
+
+  // Restores a run saved by save(); refuses a checkpoint of another configuration or model
+  // without changing anything.
+  void load(const std::filesystem::path& path) {
+    auto file = SafetensorsFile::load(path);
+    if (!file.metadata().count("format") || file.metadata("format") != "gcrl.gcsl.run")
+      throw Error(path.string() + ": not a gcrl GCSL run checkpoint");
+    const auto config = file.read_vector<std::int64_t>("config");
+    if (config.size() != 4 || config[0] != config_.horizon || config[1] != config_.buffer_capacity)
+      throw Error(path.string() + ": the checkpoint's horizon / buffer capacity differ from this run's config");
+    // Read into staging copies first: a refused checkpoint changes nothing.
+    std::vector<S> parameters(policy_.parameters().values().begin(), policy_.parameters().values().end());
+    for (const auto& tensor : policy_.parameters().tensors()) {
+      if (!file.contains("policy." + tensor.name))
+        throw Error(path.string() + ": tensor 'policy." + tensor.name +
+                    "' is missing: the checkpoint is of another policy");
+      file.read("policy." + tensor.name, tensor.shape, std::span<S>(parameters.data() + tensor.offset, tensor.size));
+    }
+    const auto n = std::int64_t(optimizer_.first_moment().size());
+    std::vector<S> first(static_cast<std::size_t>(n)), second(static_cast<std::size_t>(n));
+    file.read("optimizer.first_moment", {n}, std::span<S>(first));
+    file.read("optimizer.second_moment", {n}, std::span<S>(second));
+    TrajectoryBuffer<Env::obs_dim> buffer(config_.buffer_capacity, config_.horizon);
+    buffer.read(file, "buffer.");
+    const auto rng_words = file.read_vector<std::uint64_t>("rng");
+    const auto counters = file.read_vector<std::int64_t>("counters");
+    const auto reals = file.read_vector<double>("reals");
+    if (rng_words.size() != 8 || counters.size() != 6 || reals.size() != 2)
+      throw Error(path.string() + ": malformed run state");
+    file.require_all_consumed();
+
+    std::copy(parameters.begin(), parameters.end(), policy_.parameters().values().begin());
+    optimizer_.first_moment() = std::move(first);
+    optimizer_.second_moment() = std::move(second);
+    optimizer_.set_steps(counters[4]);
+    buffer_ = std::move(buffer);
+    rng_.set_state({rng_words[0], rng_words[1], rng_words[2], rng_words[3]});
+    evaluation_rng_.set_state({rng_words[4], rng_words[5], rng_words[6], rng_words[7]});
+    step = counters[0];
+    episodes = counters[1];
+    gradient_steps = counters[2];
+    next_evaluation = counters[3];
+    loss_count = counters[5];
+    wall_seconds_before = reals[0];
+    loss_sum = reals[1];
+  }
+
+  double session_seconds() const {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - session_start_).count();
+  }
+  double wall_seconds() const { return wall_seconds_before + session_seconds(); }
+
+ private:
+  Policy& policy_;
+  Config config_;
+  Rng& rng_;
+  Rng evaluation_rng_;
+  TrajectoryBuffer<Env::obs_dim> buffer_;
+  nn::Adam<S> optimizer_;
+  std::chrono::steady_clock::time_point session_start_ = std::chrono::steady_clock::now();
+};
+
+// Trains `policy` on `env` from scratch, or continues the run saved at `resume_from`.
+// Reports progress, evaluations (with the run state, for checkpoint writers) and a summary
+// to `observer`. Throws gcrl::Error on an invalid config, a refused checkpoint, or a
+// non-finite loss (naming the step; checkpoints already written are kept).
+template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy, class Observer = NoObserver>
+TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, Observer&& observer = {},
+                      const std::filesystem::path& resume_from = {}) {
+  config.validate();
+  using S = typename Policy::Scalar;
+  Run<Env, Policy> run(policy, config, rng);
+  if (!resume_from.empty()) run.load(resume_from);
+  const std::int64_t session_start_step = run.step;
+
+  GoalConditionedBatch<S, Env::obs_dim, Env::goal_dim> batch;
+  std::vector<float> states(std::size_t(config.horizon) * Env::obs_dim);
+  std::vector<int> actions(std::size_t(config.horizon));
+  double last_success = -1.0;
+  double training_seconds = 0.0;
+  std::int64_t session_gradient_steps = 0;
+
+  auto evaluate_now = [&] {
+    const auto result = evaluate(env, policy, config.eval_episodes, config.horizon, run.evaluation_rng());
+    EvaluationEvent event{run.step, run.gradient_steps, result,
+                          run.loss_count ? run.loss_sum / double(run.loss_count) : 0.0, run.wall_seconds()};
+    run.loss_sum = 0.0;
+    run.loss_count = 0;
+    run.next_evaluation = run.step + config.eval_every;
+    last_success = result.success_ratio;
+    notify_evaluation(observer, event, run);
+    return result;
+  };
+
+  EvaluationResult latest;
+  if (resume_from.empty()) latest = evaluate_now();
+
+  while (run.step < config.total_steps) {
+    // Collect one episode toward a freshly sampled goal.
+    const auto goal = env.sample_goal(run.rng());
+    auto observation = env.reset(run.rng());
+    policy.reset_episode();
+    for (int t = 0; t < config.horizon; ++t) {
+      for (int i = 0; i < Env::obs_dim; ++i) states[std::size_t(t * Env::obs_dim + i)] = float(observation[i]);
+      const int action = run.step < config.explore_steps
+                             ? static_cast<int>(run.rng().below(Env::num_actions))
+                             : policy.act(observation, goal, config.collection, run.rng());
+      actions[std::size_t(t)] = action;
+      observation = env.step(action).observation;
+      ++run.step;
+    }
+    run.buffer().add(states, actions);
+    ++run.episodes;
+
+    // Then train on relabelled samples from everything collected so far.
+    double episode_loss = 0.0;
+    if (run.step > config.start_policy_steps && config.updates_per_episode > 0) {
+      const auto started = std::chrono::steady_clock::now();
+      for (int u = 0; u < config.updates_per_episode; ++u) {
+        sample_hindsight_batch<Env>(run.buffer(), config.batch_size, Policy::needs_trajectories, run.rng(), batch);
+        policy.parameters().zero_grad();
+        const double loss = double(policy.accumulate_gradients(batch));
+        ++run.gradient_steps;
+        if (!std::isfinite(loss))
+          throw Error("non-finite training loss (" + std::to_string(loss) + ") at gradient step " +
+                      std::to_string(run.gradient_steps) + ", environment step " + std::to_string(run.step) +
+                      "; training stopped, earlier checkpoints are kept");
+        if (config.max_gradient_norm > 0) nn::clip_gradient_norm(policy.parameters(), config.max_gradient_norm);
+        run.optimizer().step(policy.parameters());
+        episode_loss += loss;
+        run.loss_sum += loss;
+        ++run.loss_count;
+      }
+      episode_loss /= config.updates_per_episode;
+      training_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+      session_gradient_steps += config.updates_per_episode;
+    }
+
+    notify_progress(observer, ProgressEvent{run.step, config.total_steps, run.episodes, run.gradient_steps,
+                                            episode_loss, run.wall_seconds(), run.session_seconds(),
+                                            session_start_step, last_success});
+    if (run.step >= run.next_evaluation || run.step >= config.total_steps) latest = evaluate_now();
+  }
+  if (latest.episodes == 0) latest = evaluate_now();  // resumed a run that had already finished
+
+  TrainingSummary summary;
+  summary.env = env.name();
+  summary.steps = run.step;
+  summary.gradient_steps = run.gradient_steps;
+  summary.final_evaluation = latest;
+  summary.wall_seconds = run.wall_seconds();
+  summary.train_steps_per_second = training_seconds > 0 ? double(session_gradient_steps) / training_seconds : 0.0;
+  const double session = run.session_seconds();
+  summary.env_steps_per_second = session > 0 ? double(run.step - session_start_step) / session : 0.0;
+  notify_finish(observer, summary);
+  return summary;
+}
+
+}  // namespace gcrl::algo::gcsl

@@ -1,0 +1,26 @@
+// Everything a GCSL user needs: the nn core and the MLP policy, the goal environments,
+// the GCSL trainer and evaluation, and the observers (progress bar, CSV curve, checkpoints).
+#pragma once
+
+#include "gcrl/core/error.hpp"
+#include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/core/random.hpp"
+#include "gcrl/core/safetensors.hpp"
+#include "gcrl/core/tensor.hpp"
+
+#include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/checkpoint.hpp"
+#include "gcrl/nn/ema.hpp"
+#include "gcrl/nn/gemm.hpp"
+#include "gcrl/nn/gradient_clipping.hpp"
+#include "gcrl/nn/mlp_policy.hpp"
+
+#include "gcrl/env/discretized.hpp"
+#include "gcrl/env/goal_env.hpp"
+#include "gcrl/env/point_mass.hpp"
+
+#include "gcrl/algo/checkpoint_writer.hpp"
+#include "gcrl/algo/curve_writer.hpp"
+#include "gcrl/algo/evaluate.hpp"
+#include "gcrl/algo/gcsl.hpp"
+#include "gcrl/algo/progress_bar.hpp"

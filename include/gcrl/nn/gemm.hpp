@@ -1,0 +1,497 @@
+// gcrl::nn::gemm: the library's own matrix product on row-major matrices,
+//   C[m×n] = alpha · op(A)[m×k] · op(B)[k×n] + beta · C.
+//
+// Why not Eigen's product: Eigen allocates its packing buffers on every call, and on the
+// target machines the first touch of each fresh page costs ~10 µs, which made a 256×400×400
+// product 3–4× slower than its arithmetic (docs in ../shared/reference/build_notes.md).
+// Here the packing buffers belong to the calling thread (or pool worker), grow to the
+// largest size seen and are then reused, so a steady-state call allocates nothing.
+//
+// For float with AVX-512 the product is the classic Goto/BLIS scheme: op(B) is packed into
+// k×NR column slivers (the transposed case through 16×16 in-register transposes), op(A) is
+// read in place when it is row-major and packed k-major when it is transposed, and a
+// register-blocked MR×NR FMA micro-kernel (6×64: 24 accumulators) computes each C tile,
+// with masked loads/stores for the edge tiles. Narrow products (a 9-wide output layer, a
+// 4-wide input layer's weight gradient) use other tiles, or compute Cᵀ, so the FMA pipes
+// still see enough independent accumulators (gemm_serial_dispatch). Every other case (double, no AVX-512) runs a plain loop that is
+// correct and allocation-free but not fast.
+//
+// Threads: set_num_threads(2) makes large enough products split their columns (or rows)
+// between the caller and a persistent worker (thread_pool.hpp).
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <atomic>
+#include <cassert>
+#include <cstddef>
+#include <cstdint>
+#include <new>
+#include <type_traits>
+#include <utility>
+
+#include "gcrl/nn/thread_pool.hpp"
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
+namespace gcrl::nn {
+
+enum class Trans : bool { No = false, Yes = true };
+
+// Threads used by gemm (the caller included); a persistent pool, resized here only.
+// Not to be called while another thread is inside gemm.
+inline void set_num_threads(int n) { detail::ThreadPool::instance().resize(std::clamp(n, 1, 64)); }
+inline int num_threads() { return detail::ThreadPool::instance().size(); }
+
+namespace detail {
+
+using Index = std::ptrdiff_t;
+
+// C = beta·C, where beta == 0 overwrites (NaN included) as BLAS does.
+template <class S>
+void scale_matrix(int m, int n, S beta, S* c, Index ldc) noexcept {
+  if (beta == S(1)) return;
+  for (Index i = 0; i < m; ++i) {
+    S* row = c + i * ldc;
+    if (beta == S(0)) {
+      std::fill(row, row + n, S(0));
+    } else {
+      for (Index j = 0; j < n; ++j) row[j] *= beta;
+    }
+  }
+}
+
+// The portable path (double, or float without AVX-512): plain loops in the order that keeps
+// the innermost loop contiguous; correct and allocation-free, not tuned.
+template <class S>
+void gemm_reference(Trans ta, Trans tb, int m, int n, int k, S alpha, const S* a, Index lda,
+                    const S* b, Index ldb, S beta, S* c, Index ldc) noexcept {
+  scale_matrix(m, n, beta, c, ldc);
+  if (k == 0 || alpha == S(0)) return;
+  auto a_at = [&](Index i, Index p) { return ta == Trans::No ? a[i * lda + p] : a[p * lda + i]; };
+  for (Index i = 0; i < m; ++i) {
+    S* row = c + i * ldc;
+    if (tb == Trans::No) {
+      for (Index p = 0; p < k; ++p) {
+        const S scaled = alpha * a_at(i, p);
+        const S* b_row = b + p * ldb;
+        for (Index j = 0; j < n; ++j) row[j] += scaled * b_row[j];
+      }
+    } else {
+      for (Index j = 0; j < n; ++j) {
+        const S* b_row = b + j * ldb;
+        S sum = 0;
+        for (Index p = 0; p < k; ++p) sum += a_at(i, p) * b_row[p];
+        row[j] += alpha * sum;
+      }
+    }
+  }
+}
+
+// Counts (re)allocations of packing buffers, so a test can prove the steady state has none.
+inline std::atomic<long>& workspace_allocations() noexcept {
+  static std::atomic<long> count{0};
+  return count;
+}
+
+// One thread's packing buffer: 64-byte aligned, grown on demand, never shrunk.
+class Workspace {
+ public:
+  Workspace() = default;
+  Workspace(const Workspace&) = delete;
+  Workspace& operator=(const Workspace&) = delete;
+  ~Workspace() { release(); }
+
+  float* get(std::size_t floats) {
+    if (floats > capacity_) {
+      release();
+      // Round up to 64 KiB so a slightly larger product does not trigger another growth.
+      const std::size_t rounded = (floats + 16383) / 16384 * 16384;
+      data_ = static_cast<float*>(::operator new(rounded * sizeof(float), std::align_val_t{64}));
+      capacity_ = rounded;
+      workspace_allocations().fetch_add(1, std::memory_order_relaxed);
+    }
+    return data_;
+  }
+
+ private:
+  void release() noexcept {
+    if (data_ != nullptr) ::operator delete(data_, std::align_val_t{64});
+    data_ = nullptr;
+    capacity_ = 0;
+  }
+  float* data_ = nullptr;
+  std::size_t capacity_ = 0;
+};
+
+inline Workspace& thread_workspace() {
+  thread_local Workspace workspace;
+  return workspace;
+}
+
+#if defined(__AVX512F__)
+namespace avx512 {
+
+constexpr int lanes = 16;
+
+// Cache blocking: a B sliver (kc × 64 floats) is reused across all row tiles, A row blocks
+// stream from L2; kc bounds the sliver, nc and mc bound the packed panels (L2-sized).
+constexpr int kc_max = 256;
+constexpr int nc_max = 512;
+constexpr int mc_max = 240;
+
+inline __mmask16 lane_mask(int count) noexcept {
+  return count >= lanes ? __mmask16(0xFFFF) : __mmask16((1u << count) - 1u);
+}
+
+// 16×16 transpose in registers: rows[t][q] -> rows[q][t]. (The maskz forms with a full
+// mask compile to the plain instructions; the plain intrinsics trip GCC 12's
+// -Wmaybe-uninitialized on their internal _mm512_undefined_ps.)
+inline void transpose16(__m512 rows[16]) noexcept {
+  constexpr __mmask16 all = 0xFFFF;
+  __m512 t[16];
+  for (int r = 0; r < 16; r += 2) {
+    t[r] = _mm512_maskz_unpacklo_ps(all, rows[r], rows[r + 1]);
+    t[r + 1] = _mm512_maskz_unpackhi_ps(all, rows[r], rows[r + 1]);
+  }
+  __m512 u[16];  // u[4g+q]: per 128-bit lane L, column 4L+q of rows 4g..4g+3
+  for (int g = 0; g < 4; ++g) {
+    u[4 * g + 0] = _mm512_maskz_shuffle_ps(all, t[4 * g], t[4 * g + 2], 0x44);
+    u[4 * g + 1] = _mm512_maskz_shuffle_ps(all, t[4 * g], t[4 * g + 2], 0xEE);
+    u[4 * g + 2] = _mm512_maskz_shuffle_ps(all, t[4 * g + 1], t[4 * g + 3], 0x44);
+    u[4 * g + 3] = _mm512_maskz_shuffle_ps(all, t[4 * g + 1], t[4 * g + 3], 0xEE);
+  }
+  for (int q = 0; q < 4; ++q) {
+    const __m512 v0 = _mm512_maskz_shuffle_f32x4(all, u[q], u[4 + q], 0x88);
+    const __m512 w0 = _mm512_maskz_shuffle_f32x4(all, u[q], u[4 + q], 0xDD);
+    const __m512 v1 = _mm512_maskz_shuffle_f32x4(all, u[8 + q], u[12 + q], 0x88);
+    const __m512 w1 = _mm512_maskz_shuffle_f32x4(all, u[8 + q], u[12 + q], 0xDD);
+    rows[q] = _mm512_maskz_shuffle_f32x4(all, v0, v1, 0x88);
+    rows[8 + q] = _mm512_maskz_shuffle_f32x4(all, v0, v1, 0xDD);
+    rows[4 + q] = _mm512_maskz_shuffle_f32x4(all, w0, w1, 0x88);
+    rows[12 + q] = _mm512_maskz_shuffle_f32x4(all, w0, w1, 0xDD);
+  }
+}
+
+// Packs op(B)[p0:p0+kc, j0:j0+nc] into slivers of NR columns. Sliver s starts at
+// out + s·kc·NR and holds kc rows of its width rounded up to 16, zero-padded, so the
+// micro-kernel reads it with aligned full-vector loads.
+template <int NR>
+void pack_b(Trans tb, const float* b, Index ldb, Index p0, int kc, Index j0, int nc,
+            float* out) noexcept {
+  for (int s = 0; s * NR < nc; ++s) {
+    const int width = std::min(NR, nc - s * NR);
+    const int vectors = (width + lanes - 1) / lanes;
+    const int stride = vectors * lanes;
+    float* dst = out + Index(s) * kc * NR;
+    const Index col = j0 + Index(s) * NR;
+    if (tb == Trans::No) {  // op(B)(p, j) = b[p·ldb + j]: rows are already contiguous
+      const float* src = b + p0 * ldb + col;
+      for (int p = 0; p < kc; ++p) {
+        for (int v = 0; v < vectors; ++v) {
+          const __m512 x = _mm512_maskz_loadu_ps(lane_mask(width - v * lanes), src + v * lanes);
+          _mm512_store_ps(dst + v * lanes, x);
+        }
+        src += ldb;
+        dst += stride;
+      }
+    } else {  // op(B)(p, j) = b[j·ldb + p]: transpose 16×16 blocks
+      for (int v = 0; v < vectors; ++v) {
+        const int rows = std::min(lanes, width - v * lanes);
+        const float* src = b + (col + v * lanes) * ldb + p0;
+        for (int pp = 0; pp < kc; pp += lanes) {
+          const int depth = std::min(lanes, kc - pp);
+          const __mmask16 mask = lane_mask(depth);
+          __m512 block[16];
+          for (int t = 0; t < 16; ++t) {
+            block[t] = t < rows ? _mm512_maskz_loadu_ps(mask, src + t * ldb + pp) : _mm512_setzero_ps();
+          }
+          transpose16(block);
+          for (int q = 0; q < depth; ++q) _mm512_store_ps(dst + Index(pp + q) * stride + v * lanes, block[q]);
+        }
+      }
+    }
+  }
+}
+
+// Packs op(A)[i0:i0+mc, p0:p0+kc] for op(A) = Aᵀ (A stored k×m) into k-major slivers of MR
+// rows: sliver r starts at out + r·kc·MR, element (i, p) at [p·MR + i].
+template <int MR>
+void pack_a_transposed(const float* a, Index lda, Index p0, int kc, Index i0, int mc, float* out) noexcept {
+  for (int r = 0; r * MR < mc; ++r) {
+    const int rows = std::min(MR, mc - r * MR);
+    const float* src = a + p0 * lda + i0 + r * MR;
+    float* dst = out + Index(r) * kc * MR;
+    for (int p = 0; p < kc; ++p) {
+      for (int i = 0; i < rows; i += lanes) {
+        const __mmask16 mask = lane_mask(rows - i);
+        _mm512_mask_storeu_ps(dst + i, mask, _mm512_maskz_loadu_ps(mask, src + i));
+      }
+      src += lda;
+      dst += MR;
+    }
+  }
+}
+
+using Kernel = void (*)(int kc, const float* a, Index lda, const float* b, float* c, Index ldc,
+                        float alpha, float beta, __mmask16 last_mask) noexcept;
+
+// One Rows×(NV·16) tile of C: acc = op(A)[tile rows, :kc] · Bsliver, then
+// C = alpha·acc + beta·C (beta == 0: C is not read). APacked: a is a k-major sliver with
+// row stride MRPack; otherwise a points into row-major A with row stride lda.
+// The last of the NV column vectors is stored under last_mask.
+// TransC: the tile is of Cᵀ (the narrow-product path below), so it is transposed in
+// registers and stored as NV·16 rows of C with Rows ≤ 16 elements each.
+template <int Rows, int NV, bool APacked, int MRPack, bool TransC>
+void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, Index ldc,
+                  float alpha, float beta, __mmask16 last_mask) noexcept {
+  __m512 acc[Rows][NV];
+#pragma GCC unroll 32
+  for (int i = 0; i < Rows; ++i) {
+#pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_setzero_ps();
+  }
+  if constexpr (APacked) {
+    for (int p = 0; p < kc; ++p) {
+      __m512 bv[NV];
+#pragma GCC unroll 4
+      for (int v = 0; v < NV; ++v) bv[v] = _mm512_load_ps(b + v * lanes);
+#pragma GCC unroll 32
+      for (int i = 0; i < Rows; ++i) {
+        const __m512 av = _mm512_set1_ps(a[i]);
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(av, bv[v], acc[i][v]);
+      }
+      a += MRPack;
+      b += NV * lanes;
+    }
+  } else {
+    for (int p = 0; p < kc; ++p) {
+      __m512 bv[NV];
+#pragma GCC unroll 4
+      for (int v = 0; v < NV; ++v) bv[v] = _mm512_load_ps(b + v * lanes);
+#pragma GCC unroll 32
+      for (int i = 0; i < Rows; ++i) {
+        const __m512 av = _mm512_set1_ps(a[i * lda + p]);
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(av, bv[v], acc[i][v]);
+      }
+      b += NV * lanes;
+    }
+  }
+  const __m512 alpha_v = _mm512_set1_ps(alpha);
+  const __m512 beta_v = _mm512_set1_ps(beta);
+  if constexpr (TransC) {
+    static_assert(Rows <= lanes);
+    constexpr __mmask16 row_mask = __mmask16((1u << Rows) - 1u);
+    for (int v = 0; v < NV; ++v) {
+      __m512 block[16];
+#pragma GCC unroll 16
+      for (int t = 0; t < 16; ++t) block[t] = t < Rows ? acc[t][v] : _mm512_setzero_ps();
+      transpose16(block);
+      const int c_rows = v == NV - 1 ? __builtin_popcount(last_mask) : lanes;
+      for (int l = 0; l < c_rows; ++l) {
+        float* row = c + (Index(v) * lanes + l) * ldc;
+        __m512 result = _mm512_mul_ps(block[l], alpha_v);
+        if (beta != 0.0f) result = _mm512_fmadd_ps(beta_v, _mm512_maskz_loadu_ps(row_mask, row), result);
+        _mm512_mask_storeu_ps(row, row_mask, result);
+      }
+    }
+    return;
+  }
+#pragma GCC unroll 32
+  for (int i = 0; i < Rows; ++i) {
+    float* row = c + i * ldc;
+#pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) {
+      const __mmask16 mask = v == NV - 1 ? last_mask : __mmask16(0xFFFF);
+      __m512 result = _mm512_mul_ps(acc[i][v], alpha_v);
+      if (beta != 0.0f) result = _mm512_fmadd_ps(beta_v, _mm512_maskz_loadu_ps(mask, row + v * lanes), result);
+      _mm512_mask_storeu_ps(row + v * lanes, mask, result);
+    }
+  }
+}
+
+// kernels[(rows-1)·NVMax + (vectors-1)] for every edge-tile shape of an MR×(NVMax·16) tile.
+template <int MR, int NVMax, bool APacked, bool TransC, std::size_t... I>
+constexpr std::array<Kernel, sizeof...(I)> make_kernels(std::index_sequence<I...>) noexcept {
+  return {&micro_kernel<int(I) / NVMax + 1, int(I) % NVMax + 1, APacked, MR, TransC>...};
+}
+template <int MR, int NVMax, bool APacked, bool TransC>
+inline constexpr auto kernels = make_kernels<MR, NVMax, APacked, TransC>(std::make_index_sequence<MR * NVMax>{});
+
+// The single-threaded product with an MR×(NVMax·16) register tile. TransC: the product
+// computed is Cᵀ, and c, ldc describe the row-major C it is stored into.
+template <int MR, int NVMax, bool TransC = false>
+void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
+                 const float* b, Index ldb, float beta, float* c, Index ldc) {
+  constexpr int NR = NVMax * lanes;
+  constexpr int mc_block = std::max(MR, mc_max / MR * MR);
+  // Equal k blocks (k = 400 -> 2×200, not 256 + 144).
+  const int k_blocks = (k + kc_max - 1) / kc_max;
+  const int kc_block = (k + k_blocks - 1) / k_blocks;
+  const int nc_block = std::min(n, nc_max);
+  const int b_slivers = (nc_block + NR - 1) / NR;
+  const std::size_t b_size = std::size_t(b_slivers) * NR * kc_block;
+  const std::size_t a_size =
+      ta == Trans::Yes ? std::size_t((std::min(m, mc_block) + MR - 1) / MR) * MR * kc_block : 0;
+  float* const b_pack = thread_workspace().get(b_size + a_size);
+  float* const a_pack = b_pack + b_size;
+  const auto& table = ta == Trans::Yes ? kernels<MR, NVMax, true, TransC> : kernels<MR, NVMax, false, TransC>;
+
+  for (int p0 = 0; p0 < k; p0 += kc_block) {
+    const int kc = std::min(kc_block, k - p0);
+    const float beta_block = p0 == 0 ? beta : 1.0f;  // later k blocks accumulate
+    for (int j0 = 0; j0 < n; j0 += nc_block) {
+      const int nc = std::min(nc_block, n - j0);
+      pack_b<NR>(tb, b, ldb, p0, kc, j0, nc, b_pack);
+      for (int i0 = 0; i0 < m; i0 += mc_block) {
+        const int mc = std::min(mc_block, m - i0);
+        if (ta == Trans::Yes) pack_a_transposed<MR>(a, lda, p0, kc, i0, mc, a_pack);
+        for (int s = 0; s * NR < nc; ++s) {
+          const int width = std::min(NR, nc - s * NR);
+          const int vectors = (width + lanes - 1) / lanes;
+          const __mmask16 last_mask = lane_mask(width - (vectors - 1) * lanes);
+          const float* b_sliver = b_pack + Index(s) * kc * NR;
+          const Index col = Index(j0) + Index(s) * NR;
+          for (int r = 0; r * MR < mc; ++r) {
+            const int rows = std::min(MR, mc - r * MR);
+            const Index row = Index(i0) + Index(r) * MR;
+            const float* a_tile = ta == Trans::Yes ? a_pack + Index(r) * kc * MR : a + row * lda + p0;
+            float* c_tile = TransC ? c + col * ldc + row : c + row * ldc + col;
+            table[(rows - 1) * NVMax + (vectors - 1)](kc, a_tile, lda, b_sliver, c_tile, ldc, alpha, beta_block,
+                                                      last_mask);
+          }
+        }
+      }
+    }
+  }
+}
+
+inline void gemm_serial_dispatch(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a,
+                                 Index lda, const float* b, Index ldb, float beta, float* c, Index ldc) {
+  // A 6×64 tile needs 16 < n and 6 ≤ m to keep its 24 accumulators busy. A product with
+  // few rows takes a tile of all of them by up to 64 columns; one with few columns is
+  // computed as Cᵀ = op(B)ᵀ·op(A)ᵀ the same way (its tile transposed on the way out), so
+  // a 256×9 output layer still fills whole vectors. Either way ≥ 16 accumulators.
+  const Trans flip_a = ta == Trans::No ? Trans::Yes : Trans::No;
+  const Trans flip_b = tb == Trans::No ? Trans::Yes : Trans::No;
+  if (n <= 13 && n < m) {
+    if (n <= 5) {
+      gemm_serial<16, 4, true>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
+    } else if (n <= 8) {
+      gemm_serial<16, 3, true>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
+    } else {
+      gemm_serial<16, 2, true>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
+    }
+  } else if (m <= 13 && m < n) {
+    if (m <= 5) {
+      gemm_serial<16, 4>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    } else if (m <= 8) {
+      gemm_serial<16, 3>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    } else {
+      gemm_serial<16, 2>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    }
+  } else if (n <= lanes) {
+    gemm_serial<24, 1>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  } else {
+    gemm_serial<6, 4>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  }
+}
+
+// A product split into parts along rows (units of 6) or columns (units of 16).
+struct ParallelProduct {
+  Trans ta, tb;
+  int m, n, k;
+  float alpha;
+  const float* a;
+  Index lda;
+  const float* b;
+  Index ldb;
+  float beta;
+  float* c;
+  Index ldc;
+  bool split_columns;
+  int units;
+  int unit;
+
+  static void run_part(void* context, int part, int parts) noexcept {
+    const auto& g = *static_cast<const ParallelProduct*>(context);
+    const int first = g.units * part / parts * g.unit;
+    const int total = g.split_columns ? g.n : g.m;
+    const int last = std::min(total, g.units * (part + 1) / parts * g.unit);
+    if (first >= last) return;
+    if (g.split_columns) {
+      const float* b = g.tb == Trans::No ? g.b + first : g.b + Index(first) * g.ldb;
+      gemm_serial_dispatch(g.ta, g.tb, g.m, last - first, g.k, g.alpha, g.a, g.lda, b, g.ldb, g.beta,
+                           g.c + first, g.ldc);
+    } else {
+      const float* a = g.ta == Trans::No ? g.a + Index(first) * g.lda : g.a + first;
+      gemm_serial_dispatch(g.ta, g.tb, last - first, g.n, g.k, g.alpha, a, g.lda, g.b, g.ldb, g.beta,
+                           g.c + Index(first) * g.ldc, g.ldc);
+    }
+  }
+};
+
+// Below this many flops (~10 µs on one core) the hand-off to a worker does not pay.
+#ifndef GCRL_PAR_MIN
+#define GCRL_PAR_MIN 5.0e5
+#endif
+constexpr double parallel_min_flops = GCRL_PAR_MIN;
+
+inline void gemm(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
+                 const float* b, Index ldb, float beta, float* c, Index ldc) {
+  auto& pool = ThreadPool::instance();
+  const int threads = pool.size();
+  if (threads > 1 && 2.0 * m * n * k >= parallel_min_flops) {
+    // Split the columns when each thread gets at least two 16-wide units: each thread then
+    // packs (for x·Wᵀ: transposes) only its own half of B, which measured 5–20% faster
+    // than splitting rows. Narrow products (n ≤ 16 or so) split their rows.
+    const int col_units = (n + lanes - 1) / lanes;
+    const int row_units = (m + 5) / 6;
+    const int parts_c = std::min(threads, col_units);
+    const int parts_r = std::min(threads, row_units);
+    const bool split_columns = col_units >= 2 * threads || parts_c >= parts_r;
+    const int parts = split_columns ? parts_c : parts_r;
+    if (parts > 1) {
+      ParallelProduct product{ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc,
+                              split_columns, split_columns ? col_units : row_units,
+                              split_columns ? lanes : 6};
+      if (pool.try_run(&ParallelProduct::run_part, &product, parts)) return;
+    }
+  }
+  gemm_serial_dispatch(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+}
+
+}  // namespace avx512
+#endif  // __AVX512F__
+
+}  // namespace detail
+
+// C[m×n] = alpha · op(A)[m×k] · op(B)[k×n] + beta · C on row-major matrices with row strides
+// lda, ldb, ldc. op(A) = A (m×k stored, lda ≥ k) or Aᵀ (k×m stored, lda ≥ m); likewise B.
+// beta == 0 overwrites C (even NaN); k == 0 or alpha == 0 gives C = beta·C.
+template <class S>
+void gemm(Trans trans_a, Trans trans_b, int m, int n, int k, S alpha, const S* a, int lda, const S* b,
+          int ldb, S beta, S* c, int ldc) {
+  assert(m >= 0 && n >= 0 && k >= 0);
+  assert(lda >= std::max(1, trans_a == Trans::No ? k : m));
+  assert(ldb >= std::max(1, trans_b == Trans::No ? n : k));
+  assert(ldc >= std::max(1, n));
+  if (m == 0 || n == 0) return;
+  if (k == 0 || alpha == S(0)) {
+    detail::scale_matrix(m, n, beta, c, ldc);
+    return;
+  }
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<S, float>) {
+    detail::avx512::gemm(trans_a, trans_b, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    return;
+  }
+#endif
+  detail::gemm_reference<S>(trans_a, trans_b, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+}
+
+}  // namespace gcrl::nn

@@ -1,0 +1,90 @@
+// The GCSL baseline policy (Ghosh et al. 2021): logits = MLP(concat(obs, goal)),
+// concat → 400 → ReLU → 300 → ReLU → NumActions by default, trained by cross-entropy on
+// relabelled actions; acts greedily (argmax) or by sampling the softmax.
+// Tensor names match the PyTorch twin `self.net = nn.Sequential(...)`: "net.0.weight", ...
+#pragma once
+
+#include <span>
+
+#include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/core/random.hpp"
+#include "gcrl/nn/categorical.hpp"
+#include "gcrl/core/goal_conditioned_batch.hpp"
+#include "gcrl/nn/losses.hpp"
+#include "gcrl/nn/mlp.hpp"
+
+namespace gcrl::nn {
+
+template <class S, int ObsDim, int GoalDim, int NumActions, int... Hidden>
+class MlpPolicy {
+ public:
+  using Scalar = S;
+  static constexpr int obs_dim = ObsDim;
+  static constexpr int goal_dim = GoalDim;
+  static constexpr int num_actions = NumActions;
+  static constexpr int input_dim = ObsDim + GoalDim;
+  static constexpr bool needs_trajectories = false;
+  using Network = Mlp<S, ReLU, input_dim, Hidden..., NumActions>;
+  using Batch = GoalConditionedBatch<S, ObsDim, GoalDim>;
+  using Logits = RowVec<S, NumActions>;
+
+  explicit MlpPolicy(Rng& rng) : arena_(Network::arena_size), network_(arena_, "net") { network_.init_default(rng); }
+  MlpPolicy(const MlpPolicy&) = delete;
+  MlpPolicy& operator=(const MlpPolicy&) = delete;
+
+  ParameterArena<S>& parameters() { return arena_; }
+  const ParameterArena<S>& parameters() const { return arena_; }
+  Network& network() { return network_; }
+
+  // Mean cross-entropy of the batch's target actions; adds its gradient to the arena's.
+  S accumulate_gradients(const Batch& batch) {
+    const int size = batch.size();
+    train_input_.resize(size, input_dim);
+    train_input_.template leftCols<ObsDim>() = batch.observations;
+    train_input_.template rightCols<GoalDim>() = batch.goals;
+    const auto& logits = network_.forward(train_input_, train_workspace_);
+    const S loss = softmax_cross_entropy<S, NumActions>(logits, batch.actions, train_workspace_.output_gradient());
+    network_.backward(train_input_, train_workspace_, nullptr);
+    return loss;
+  }
+
+  // B × NumActions logits for a batch (evaluation only: no gradients kept).
+  const Rows<S, NumActions>& logits(const Batch& batch) {
+    train_input_.resize(batch.size(), input_dim);
+    train_input_.template leftCols<ObsDim>() = batch.observations;
+    train_input_.template rightCols<GoalDim>() = batch.goals;
+    return network_.forward(train_input_, train_workspace_);
+  }
+
+  void reset_episode() {}
+
+  // Batch-1 logits of one (observation, goal); no allocation after the first call.
+  template <class ObsVec, class GoalVec>
+  const Logits& logits(const ObsVec& observation, const GoalVec& goal) {
+    act_input_.resize(1, input_dim);
+    for (int i = 0; i < ObsDim; ++i) act_input_(0, i) = S(observation[i]);
+    for (int i = 0; i < GoalDim; ++i) act_input_(0, ObsDim + i) = S(goal[i]);
+    last_logits_ = network_.forward(act_input_, act_workspace_).row(0);
+    return last_logits_;
+  }
+
+  template <class ObsVec, class GoalVec>
+  int act(const ObsVec& observation, const GoalVec& goal, ActionMode mode, Rng& rng) {
+    return select_action(logits(observation, goal), mode, rng);
+  }
+
+ private:
+  ParameterArena<S> arena_;
+  Network network_;
+  Rows<S, input_dim> train_input_;
+  typename Network::Workspace train_workspace_;
+  Rows<S, input_dim> act_input_;
+  typename Network::Workspace act_workspace_;
+  Logits last_logits_;
+};
+
+// The report's GCSL MLP: 400 → 300 hidden units.
+template <class S, int ObsDim, int GoalDim, int NumActions>
+using GcslMlpPolicy = MlpPolicy<S, ObsDim, GoalDim, NumActions, 400, 300>;
+
+}  // namespace gcrl::nn

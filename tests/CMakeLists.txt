@@ -1,0 +1,12 @@
+find_package(doctest REQUIRED)
+
+# One binary per folder keeps rebuilds small; each is a CTest test.
+function(gcrl_test_binary name)
+  add_executable(${name} main.cpp ${ARGN})
+  target_link_libraries(${name} PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
+  add_test(NAME ${name} COMMAND ${name})
+endfunction()
+
+gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_checkpoint.cpp nn/test_gemm.cpp)
+gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp)
+gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp)

@@ -1,0 +1,147 @@
+#include <doctest/doctest.h>
+
+#include <filesystem>
+#include <limits>
+
+#include "gcrl/gcsl.hpp"
+
+using namespace gcrl;
+using namespace gcrl::algo;
+using Env = env::Discretized<env::PointMass<env::Layout::Empty>>;
+
+namespace {
+
+std::filesystem::path temp_dir(const std::string& name) {
+  auto dir = std::filesystem::temp_directory_path() / "gcrl_test_gcsl" / name;
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  return dir;
+}
+
+gcsl::Config short_config(std::int64_t steps) {
+  gcsl::Config config;
+  config.total_steps = steps;
+  config.explore_steps = 2'000;
+  config.eval_every = 2'000;
+  config.eval_episodes = 10;
+  config.buffer_capacity = 500;
+  config.batch_size = 64;
+  config.updates_per_episode = 10;
+  return config;
+}
+
+using SmallPolicy = nn::MlpPolicy<float, 2, 2, 9, 32, 32>;
+
+// Stops being a good policy after a number of updates: its loss turns to NaN.
+struct PoisonedPolicy : SmallPolicy {
+  using SmallPolicy::SmallPolicy;
+  int calls = 0;
+  float accumulate_gradients(const Batch& batch) {
+    return ++calls > 25 ? std::numeric_limits<float>::quiet_NaN() : SmallPolicy::accumulate_gradients(batch);
+  }
+};
+
+struct CountingObserver {
+  int evaluations = 0;
+  int progress = 0;
+  void on_progress(const ProgressEvent&) { ++progress; }
+  template <class State>
+  void on_evaluation(const EvaluationEvent&, const State&) { ++evaluations; }
+};
+
+}  // namespace
+
+TEST_CASE("GCSL learns to reach goals on pointmass-empty, far above the random policy") {
+  Env env;
+  Rng rng(0);
+  nn::GcslMlpPolicy<float, 2, 2, 9> policy(rng);
+  gcsl::Config config;
+  config.total_steps = 15'000;
+  config.explore_steps = 5'000;
+  config.eval_every = 5'000;
+  config.eval_episodes = 50;
+  config.batch_size = 128;
+  config.updates_per_episode = 25;
+  const auto summary = gcsl::train(env, policy, config, rng);
+  Rng random_rng(99);
+  const auto random = evaluate_random(env, 200, config.horizon, random_rng);
+  MESSAGE("random success ", random.success_ratio, ", GCSL success ", summary.final_evaluation.success_ratio,
+          " final distance ", summary.final_evaluation.final_distance);
+  CHECK(random.success_ratio < 0.1);
+  CHECK(summary.final_evaluation.success_ratio > random.success_ratio + 0.4);
+  CHECK(summary.final_evaluation.final_distance < 0.5 * random.final_distance);
+}
+
+TEST_CASE("GCSL: an interrupted run resumed from its checkpoint ends exactly as an uninterrupted one") {
+  const auto dir = temp_dir("resume");
+  const auto config = short_config(6'000);
+  Env env_a, env_b;
+
+  Rng rng_a(5);
+  SmallPolicy uninterrupted(rng_a);
+  gcsl::train(env_a, uninterrupted, config, rng_a);
+
+  Rng rng_b(5);
+  SmallPolicy first_half(rng_b);
+  auto half = config;
+  half.total_steps = 4'000;
+  CheckpointWriter checkpoint(dir / "checkpoint.safetensors");
+  gcsl::train(env_b, first_half, half, rng_b, checkpoint);
+
+  Rng fresh(12345);  // whatever the caller's state, the checkpoint's is used
+  SmallPolicy resumed(fresh);
+  const auto summary = gcsl::train(env_b, resumed, config, fresh, NoObserver{}, dir / "checkpoint.safetensors");
+  CHECK(summary.steps == 6'000);
+  const auto a = uninterrupted.parameters().values();
+  const auto b = resumed.parameters().values();
+  CHECK(std::equal(a.begin(), a.end(), b.begin()));
+}
+
+TEST_CASE("GCSL: a checkpoint of another policy or config is refused and changes nothing") {
+  const auto dir = temp_dir("refuse");
+  Env env;
+  Rng rng(1);
+  SmallPolicy policy(rng);
+  CheckpointWriter checkpoint(dir / "checkpoint.safetensors");
+  gcsl::train(env, policy, short_config(2'000), rng, checkpoint);
+
+  nn::MlpPolicy<float, 2, 2, 9, 32, 16> other(rng);
+  const auto before = other.parameters().values()[0];
+  CHECK_THROWS_WITH_AS(gcsl::train(env, other, short_config(4'000), rng, NoObserver{}, dir / "checkpoint.safetensors"),
+                       doctest::Contains("policy.net.2.weight"), gcrl::Error);
+  CHECK(other.parameters().values()[0] == before);
+  auto bigger = short_config(4'000);
+  bigger.buffer_capacity = 1000;
+  CHECK_THROWS_WITH_AS(gcsl::train(env, policy, bigger, rng, NoObserver{}, dir / "checkpoint.safetensors"),
+                       doctest::Contains("buffer capacity"), gcrl::Error);
+}
+
+TEST_CASE("GCSL: a NaN loss stops training with the step named; the last good checkpoint stays") {
+  const auto dir = temp_dir("nan");
+  Env env;
+  Rng rng(2);
+  PoisonedPolicy policy(rng);
+  auto config = short_config(8'000);
+  config.eval_every = 1'000;
+  config.start_policy_steps = 900;
+  CheckpointWriter checkpoint(dir / "checkpoint.safetensors");
+  CountingObserver counter;
+  Observers both(checkpoint, counter);
+  CHECK_THROWS_WITH_AS(gcsl::train(env, policy, config, rng, both), doctest::Contains("at gradient step 26"),
+                       gcrl::Error);
+  CHECK(counter.evaluations == 2);  // at steps 0 and 1000; the NaN came at step 1050
+  CHECK(std::filesystem::exists(dir / "checkpoint.safetensors"));
+  CHECK_FALSE(std::filesystem::exists(dir / "checkpoint.safetensors.tmp"));
+}
+
+TEST_CASE("GCSL: invalid configurations are refused") {
+  Env env;
+  Rng rng(3);
+  SmallPolicy policy(rng);
+  auto config = short_config(1'000);
+  config.batch_size = 0;
+  CHECK_THROWS_WITH_AS(gcsl::train(env, policy, config, rng), doctest::Contains("batch_size"), gcrl::Error);
+  config = short_config(1'000);
+  config.learning_rate = -1;
+  CHECK_THROWS_AS(gcsl::train(env, policy, config, rng), gcrl::Error);
+}

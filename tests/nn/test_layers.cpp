@@ -1,0 +1,158 @@
+#include <doctest/doctest.h>
+
+#include <vector>
+
+#include "../gradient_check.hpp"
+#include "gcrl/nn/activations.hpp"
+#include "gcrl/nn/linear.hpp"
+#include "gcrl/nn/losses.hpp"
+#include "gcrl/nn/mlp.hpp"
+
+using namespace gcrl;
+using namespace gcrl::nn;
+
+namespace {
+
+template <int D>
+Rows<double, D> random_rows(int rows, Rng& rng) {
+  Rows<double, D> x(rows, D);
+  for (int i = 0; i < x.size(); ++i) x.data()[i] = rng.normal();
+  return x;
+}
+
+// A fixed random projection makes a scalar loss out of any output: L = Σ y ⊙ r.
+template <int D>
+double project(const Rows<double, D>& y, const Rows<double, D>& r) {
+  return (y.array() * r.array()).sum();
+}
+
+}  // namespace
+
+TEST_CASE("Linear: forward is x·Wᵀ + b and gradients match finite differences") {
+  Rng rng(1);
+  ParameterArena<double> arena(Linear<double, 5, 3>::arena_size);
+  Linear<double, 5, 3> layer(arena, "fc");
+  layer.init_default(rng);
+  auto x = random_rows<5>(7, rng);
+  auto r = random_rows<3>(7, rng);
+  Rows<double, 3> y;
+  layer.forward(x, y);
+  for (int b = 0; b < 7; ++b)
+    for (int o = 0; o < 3; ++o) {
+      double expected = layer.bias[o];
+      for (int i = 0; i < 5; ++i) expected += x(b, i) * layer.weight(o, i);
+      CHECK(y(b, o) == doctest::Approx(expected).epsilon(1e-12));
+    }
+  Rows<double, 5> dx;
+  arena.zero_grad();
+  layer.backward(x, r, &dx);
+  auto loss = [&] {
+    Rows<double, 3> out;
+    layer.forward(x, out);
+    return project(out, r);
+  };
+  testing::check_arena_gradients(arena, loss);
+  std::span<double> xs(x.data(), std::size_t(x.size()));
+  CHECK(testing::max_gradient_error(xs, std::span<const double>(dx.data(), std::size_t(dx.size())), loss) < 1e-6);
+}
+
+TEST_CASE("Linear: bounds of PyTorch's default initialisation") {
+  Rng rng(2);
+  ParameterArena<double> arena(Linear<double, 16, 8>::arena_size);
+  Linear<double, 16, 8> layer(arena, "fc");
+  layer.init_default(rng);
+  CHECK(layer.weight.cwiseAbs().maxCoeff() <= 0.25);
+  CHECK(layer.weight.cwiseAbs().maxCoeff() > 0.2);
+  CHECK(arena.find("fc.weight")->shape == std::vector<std::int64_t>{8, 16});
+  CHECK(arena.find("fc.bias")->shape == std::vector<std::int64_t>{8});
+}
+
+TEST_CASE("ReLU and Tanh: backward matches finite differences") {
+  Rng rng(3);
+  auto x = random_rows<6>(5, rng);
+  auto r = random_rows<6>(5, rng);
+  auto check = [&]<class Act>(Act) {
+    INFO("activation ", std::string(Act::name));
+    Rows<double, 6> y, dx;
+    Act::forward(x, y);
+    Act::backward(y, r, dx);
+    auto loss = [&] {
+      Rows<double, 6> out;
+      Act::forward(x, out);
+      return project(out, r);
+    };
+    std::span<double> xs(x.data(), std::size_t(x.size()));
+    CHECK(testing::max_gradient_error(xs, std::span<const double>(dx.data(), std::size_t(dx.size())), loss) < 1e-6);
+  };
+  check(ReLU{});
+  check(Tanh{});
+  Rows<double, 6> y;
+  ReLU::forward(x, y);
+  CHECK(y.minCoeff() >= 0.0);
+  Tanh::forward(x, y);
+  CHECK(y.cwiseAbs().maxCoeff() < 1.0);
+}
+
+TEST_CASE("Mlp: whole-network gradients, parameters and input, for ReLU and Tanh") {
+  Rng rng(4);
+  auto check = [&]<class Act>(Act) {
+    using Net = Mlp<double, Act, 4, 16, 8, 3>;
+    ParameterArena<double> arena(Net::arena_size);
+    Net net(arena, "net");
+    net.init_default(rng);
+    CHECK(arena.tensors().size() == 6);
+    CHECK(arena.tensors()[2].name == "net.2.weight");
+    CHECK(arena.parameter_count() == 4 * 16 + 16 + 16 * 8 + 8 + 8 * 3 + 3);
+    auto x = random_rows<4>(9, rng);
+    auto r = random_rows<3>(9, rng);
+    typename Net::Workspace ws;
+    net.forward(x, ws);
+    arena.zero_grad();
+    Rows<double, 4> dx;
+    net.backward(x, r, ws, &dx);
+    auto loss = [&] {
+      typename Net::Workspace scratch;
+      return project(net.forward(x, scratch), r);
+    };
+    testing::check_arena_gradients(arena, loss);
+    std::span<double> xs(x.data(), std::size_t(x.size()));
+    CHECK(testing::max_gradient_error(xs, std::span<const double>(dx.data(), std::size_t(dx.size())), loss) < 1e-6);
+  };
+  check(ReLU{});
+  check(Tanh{});
+}
+
+TEST_CASE("softmax cross-entropy: value and gradient") {
+  Rng rng(5);
+  auto logits = random_rows<4>(6, rng);
+  std::vector<int> targets{0, 1, 2, 3, 1, 2};
+  Rows<double, 4> grad;
+  const double loss = softmax_cross_entropy<double, 4>(logits, targets, grad);
+  double expected = 0;
+  for (int b = 0; b < 6; ++b) expected += -(logits(b, targets[b]) - std::log(logits.row(b).array().exp().sum()));
+  CHECK(loss == doctest::Approx(expected / 6).epsilon(1e-12));
+  auto f = [&] {
+    Rows<double, 4> g;
+    return softmax_cross_entropy<double, 4>(logits, targets, g);
+  };
+  std::span<double> xs(logits.data(), std::size_t(logits.size()));
+  CHECK(testing::max_gradient_error(xs, std::span<const double>(grad.data(), std::size_t(grad.size())), f) < 1e-6);
+  // Shifting every logit of a row changes nothing (the max-subtraction keeps it stable).
+  Rows<double, 4> shifted = logits.array() + 1000.0;
+  CHECK(softmax_cross_entropy<double, 4>(shifted, targets, grad) == doctest::Approx(loss).epsilon(1e-9));
+}
+
+TEST_CASE("mean squared error: value and gradient") {
+  Rng rng(6);
+  auto p = random_rows<3>(4, rng);
+  auto t = random_rows<3>(4, rng);
+  Rows<double, 3> grad;
+  const double loss = mean_squared_error(p, t, grad);
+  CHECK(loss == doctest::Approx((p - t).squaredNorm() / 12).epsilon(1e-12));
+  auto f = [&] {
+    Rows<double, 3> g;
+    return mean_squared_error(p, t, g);
+  };
+  std::span<double> xs(p.data(), std::size_t(p.size()));
+  CHECK(testing::max_gradient_error(xs, std::span<const double>(grad.data(), std::size_t(grad.size())), f) < 1e-6);
+}
