@@ -7,3 +7,4 @@ endfunction()
 
 gcrl_benchmark(bench_gemm bench_gemm.cpp)
 gcrl_benchmark(bench_env bench_env.cpp)
+gcrl_benchmark(bench_mlp_policy bench_mlp_policy.cpp)

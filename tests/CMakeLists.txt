@@ -7,6 +7,13 @@ function(gcrl_test_binary name)
   add_test(NAME ${name} COMMAND ${name})
 endfunction()
 
-gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_checkpoint.cpp nn/test_gemm.cpp)
+gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_checkpoint.cpp nn/test_gemm.cpp
+                 nn/test_golden_pytorch.cpp)
+target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp)
 gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp)
+
+# Its own binary: EIGEN_RUNTIME_NO_MALLOC and a counting operator new must cover every TU in it.
+add_executable(test_no_allocation nn/test_no_allocation.cpp)
+target_link_libraries(test_no_allocation PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
+add_test(NAME test_no_allocation COMMAND test_no_allocation)

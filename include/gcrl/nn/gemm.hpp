@@ -217,7 +217,8 @@ void pack_b(Trans tb, const float* b, Index ldb, Index p0, int kc, Index j0, int
 }
 
 // Packs op(A)[i0:i0+mc, p0:p0+kc] for op(A) = Aᵀ (A stored k×m) into k-major slivers of MR
-// rows: sliver r starts at out + r·kc·MR, element (i, p) at [p·MR + i].
+// rows: sliver r starts at out + r·kc·MR, element (i, p) at [p·MR + i]; the rows past mc
+// of the last sliver are zero.
 template <int MR>
 void pack_a_transposed(const float* a, Index lda, Index p0, int kc, Index i0, int mc, float* out) noexcept {
   for (int r = 0; r * MR < mc; ++r) {
@@ -225,9 +226,9 @@ void pack_a_transposed(const float* a, Index lda, Index p0, int kc, Index i0, in
     const float* src = a + p0 * lda + i0 + r * MR;
     float* dst = out + Index(r) * kc * MR;
     for (int p = 0; p < kc; ++p) {
-      for (int i = 0; i < rows; i += lanes) {
-        const __mmask16 mask = lane_mask(rows - i);
-        _mm512_mask_storeu_ps(dst + i, mask, _mm512_maskz_loadu_ps(mask, src + i));
+      for (int i = 0; i < MR; i += lanes) {
+        const __mmask16 load_mask = lane_mask(rows - i), store_mask = lane_mask(MR - i);
+        _mm512_mask_storeu_ps(dst + i, store_mask, _mm512_maskz_loadu_ps(load_mask, src + i));
       }
       src += lda;
       dst += MR;
@@ -235,8 +236,17 @@ void pack_a_transposed(const float* a, Index lda, Index p0, int kc, Index i0, in
   }
 }
 
+// The same k-major layout for one sliver of rows < MR of a row-major A, zero-padded to MR
+// rows (the edge tile of a kernel that always computes MR rows).
+template <int MR>
+void pack_a_rows(const float* a, Index lda, int kc, int rows, float* out) noexcept {
+  for (int p = 0; p < kc; ++p) {
+    for (int i = 0; i < MR; ++i) out[Index(p) * MR + i] = i < rows ? a[i * lda + p] : 0.0f;
+  }
+}
+
 using Kernel = void (*)(int kc, const float* a, Index lda, const float* b, float* c, Index ldc,
-                        float alpha, float beta, __mmask16 last_mask) noexcept;
+                        float alpha, float beta, __mmask16 last_mask, int rows) noexcept;
 
 // One Rows×(NV·16) tile of C: acc = op(A)[tile rows, :kc] · Bsliver, then
 // C = alpha·acc + beta·C (beta == 0: C is not read). APacked: a is a k-major sliver with
@@ -244,9 +254,11 @@ using Kernel = void (*)(int kc, const float* a, Index lda, const float* b, float
 // The last of the NV column vectors is stored under last_mask.
 // TransC: the tile is of Cᵀ (the narrow-product path below), so it is transposed in
 // registers and stored as NV·16 rows of C with Rows ≤ 16 elements each.
+// rows: of the Rows computed, how many are stored (< Rows only in the edge tile of a
+// kernel instantiated for its full height alone, whose packed A is zero-padded).
 template <int Rows, int NV, bool APacked, int MRPack, bool TransC>
 void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, Index ldc,
-                  float alpha, float beta, __mmask16 last_mask) noexcept {
+                  float alpha, float beta, __mmask16 last_mask, int rows) noexcept {
   __m512 acc[Rows][NV];
 #pragma GCC unroll 32
   for (int i = 0; i < Rows; ++i) {
@@ -285,6 +297,7 @@ void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, I
   const __m512 beta_v = _mm512_set1_ps(beta);
   if constexpr (TransC) {
     static_assert(Rows <= lanes);
+    (void)rows;  // the Cᵀ kernels are instantiated for every height
     constexpr __mmask16 row_mask = __mmask16((1u << Rows) - 1u);
     for (int v = 0; v < NV; ++v) {
       __m512 block[16];
@@ -303,6 +316,7 @@ void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, I
   }
 #pragma GCC unroll 32
   for (int i = 0; i < Rows; ++i) {
+    if (i >= rows) break;
     float* row = c + i * ldc;
 #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v) {
@@ -314,17 +328,22 @@ void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, I
   }
 }
 
-// kernels[(rows-1)·NVMax + (vectors-1)] for every edge-tile shape of an MR×(NVMax·16) tile.
-template <int MR, int NVMax, bool APacked, bool TransC, std::size_t... I>
+// kernels[(rows-RowsMin)·NVMax + (vectors-1)]: a kernel for every tile height in
+// [RowsMin, MR] and width in [1, NVMax] vectors. Each is ~1-3 KiB of code and compile
+// time, so the tables stay small: tile heights a dispatch can't produce aren't built.
+template <int MR, int RowsMin, int NVMax, bool APacked, bool TransC, std::size_t... I>
 constexpr std::array<Kernel, sizeof...(I)> make_kernels(std::index_sequence<I...>) noexcept {
-  return {&micro_kernel<int(I) / NVMax + 1, int(I) % NVMax + 1, APacked, MR, TransC>...};
+  return {&micro_kernel<RowsMin + int(I) / NVMax, int(I) % NVMax + 1, APacked, MR, TransC>...};
 }
-template <int MR, int NVMax, bool APacked, bool TransC>
-inline constexpr auto kernels = make_kernels<MR, NVMax, APacked, TransC>(std::make_index_sequence<MR * NVMax>{});
+template <int MR, int RowsMin, int NVMax, bool APacked, bool TransC>
+inline constexpr auto kernels =
+    make_kernels<MR, RowsMin, NVMax, APacked, TransC>(std::make_index_sequence<(MR - RowsMin + 1) * NVMax>{});
 
-// The single-threaded product with an MR×(NVMax·16) register tile. TransC: the product
-// computed is Cᵀ, and c, ldc describe the row-major C it is stored into.
-template <int MR, int NVMax, bool TransC = false>
+// The single-threaded product with an MR×(NVMax·16) register tile. Edge tiles of height
+// in [RowsMin, MR) get their own kernels; with RowsMin == MR, they are computed at full
+// height from a zero-padded copy of their rows and only `rows` are stored. TransC: the
+// product computed is Cᵀ, and c, ldc describe the row-major C it is stored into.
+template <int MR, int NVMax, bool TransC, int RowsMin>
 void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
                  const float* b, Index ldb, float beta, float* c, Index ldc) {
   constexpr int NR = NVMax * lanes;
@@ -336,10 +355,12 @@ void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const flo
   const int b_slivers = (nc_block + NR - 1) / NR;
   const std::size_t b_size = std::size_t(b_slivers) * NR * kc_block;
   const std::size_t a_size =
-      ta == Trans::Yes ? std::size_t((std::min(m, mc_block) + MR - 1) / MR) * MR * kc_block : 0;
+      ta == Trans::Yes ? std::size_t((std::min(m, mc_block) + MR - 1) / MR) * MR * kc_block
+                       : (RowsMin > 1 ? std::size_t(MR) * kc_block : 0);
   float* const b_pack = thread_workspace().get(b_size + a_size);
   float* const a_pack = b_pack + b_size;
-  const auto& table = ta == Trans::Yes ? kernels<MR, NVMax, true, TransC> : kernels<MR, NVMax, false, TransC>;
+  const auto& packed_kernels = kernels<MR, RowsMin, NVMax, true, TransC>;
+  const auto& direct_kernels = kernels<MR, RowsMin, NVMax, false, TransC>;
 
   for (int p0 = 0; p0 < k; p0 += kc_block) {
     const int kc = std::min(kc_block, k - p0);
@@ -359,10 +380,18 @@ void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const flo
           for (int r = 0; r * MR < mc; ++r) {
             const int rows = std::min(MR, mc - r * MR);
             const Index row = Index(i0) + Index(r) * MR;
-            const float* a_tile = ta == Trans::Yes ? a_pack + Index(r) * kc * MR : a + row * lda + p0;
             float* c_tile = TransC ? c + col * ldc + row : c + row * ldc + col;
-            table[(rows - 1) * NVMax + (vectors - 1)](kc, a_tile, lda, b_sliver, c_tile, ldc, alpha, beta_block,
-                                                      last_mask);
+            const int variant = (std::max(rows, RowsMin) - RowsMin) * NVMax + (vectors - 1);
+            if (ta == Trans::Yes) {
+              packed_kernels[variant](kc, a_pack + Index(r) * kc * MR, lda, b_sliver, c_tile, ldc, alpha, beta_block,
+                                      last_mask, rows);
+            } else if (rows < RowsMin) {
+              pack_a_rows<MR>(a + row * lda + p0, lda, kc, rows, a_pack);
+              packed_kernels[variant](kc, a_pack, lda, b_sliver, c_tile, ldc, alpha, beta_block, last_mask, rows);
+            } else {
+              direct_kernels[variant](kc, a + row * lda + p0, lda, b_sliver, c_tile, ldc, alpha, beta_block,
+                                      last_mask, rows);
+            }
           }
         }
       }
@@ -372,32 +401,26 @@ void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const flo
 
 inline void gemm_serial_dispatch(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a,
                                  Index lda, const float* b, Index ldb, float beta, float* c, Index ldc) {
-  // A 6×64 tile needs 16 < n and 6 ≤ m to keep its 24 accumulators busy. A product with
-  // few rows takes a tile of all of them by up to 64 columns; one with few columns is
-  // computed as Cᵀ = op(B)ᵀ·op(A)ᵀ the same way (its tile transposed on the way out), so
-  // a 256×9 output layer still fills whole vectors. Either way ≥ 16 accumulators.
+  // A 6×64 tile keeps 24 accumulators busy when 16 < n (few rows, as in the 9×400 weight
+  // gradient of an output layer, still make 6+3-row tiles of 64 columns). A product with
+  // few columns is computed as Cᵀ = op(B)ᵀ·op(A)ᵀ (its tile transposed on the way out), so
+  // a 256×9 output layer still fills whole vectors with ≥ 16 accumulators; 14–16 columns
+  // take a 24×16 tile.
   const Trans flip_a = ta == Trans::No ? Trans::Yes : Trans::No;
   const Trans flip_b = tb == Trans::No ? Trans::Yes : Trans::No;
+  // (In the Cᵀ products the n rows are one tile, whose height is exactly n.)
   if (n <= 13 && n < m) {
     if (n <= 5) {
-      gemm_serial<16, 4, true>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
+      gemm_serial<5, 4, true, 1>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
     } else if (n <= 8) {
-      gemm_serial<16, 3, true>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
+      gemm_serial<8, 3, true, 6>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
     } else {
-      gemm_serial<16, 2, true>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
-    }
-  } else if (m <= 13 && m < n) {
-    if (m <= 5) {
-      gemm_serial<16, 4>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
-    } else if (m <= 8) {
-      gemm_serial<16, 3>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
-    } else {
-      gemm_serial<16, 2>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+      gemm_serial<13, 2, true, 9>(flip_b, flip_a, n, m, k, alpha, b, ldb, a, lda, beta, c, ldc);
     }
   } else if (n <= lanes) {
-    gemm_serial<24, 1>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    gemm_serial<24, 1, false, 24>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
   } else {
-    gemm_serial<6, 4>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    gemm_serial<6, 4, false, 1>(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
   }
 }
 
@@ -435,11 +458,9 @@ struct ParallelProduct {
   }
 };
 
-// Below this many flops (~10 µs on one core) the hand-off to a worker does not pay.
-#ifndef GCRL_PAR_MIN
-#define GCRL_PAR_MIN 5.0e5
-#endif
-constexpr double parallel_min_flops = GCRL_PAR_MIN;
+// Below this many flops (~3 µs on one core) the hand-off to a worker does not pay; the
+// 0.8–2 MFLOP products of a narrow layer measured 1.3–1.7× faster on two threads.
+constexpr double parallel_min_flops = 5.0e5;
 
 inline void gemm(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
                  const float* b, Index ldb, float beta, float* c, Index ldc) {

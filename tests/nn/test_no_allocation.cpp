@@ -1,0 +1,88 @@
+// Steady state allocates nothing: a GCSL training step (relabelled batch, forward, backward,
+// Adam), acting, and environment steps, after one warm-up. Eigen's own allocations are
+// caught by EIGEN_RUNTIME_NO_MALLOC; everything else by counting operator new. This file
+// is its own test binary, so the Eigen setting applies to every translation unit in it.
+#define EIGEN_RUNTIME_NO_MALLOC
+#define DOCTEST_CONFIG_IMPLEMENT_WITH_MAIN
+#include <doctest/doctest.h>
+
+#include <atomic>
+#include <cstdlib>
+#include <new>
+
+#include "gcrl/algo/hindsight.hpp"
+#include "gcrl/env/discretized.hpp"
+#include "gcrl/env/point_mass.hpp"
+#include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/mlp_policy.hpp"
+
+namespace {
+std::atomic<long> allocations{0};
+}
+
+// This file replaces both operator new and delete with malloc/free; GCC cannot see that
+// they are a matched pair.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+#endif
+
+void* operator new(std::size_t size) {
+  ++allocations;
+  if (void* p = std::malloc(size ? size : 1)) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t size) { return operator new(size); }
+void* operator new(std::size_t size, std::align_val_t alignment) {
+  ++allocations;
+  const auto a = static_cast<std::size_t>(alignment);
+  if (void* p = std::aligned_alloc(a, (size + a - 1) / a * a)) return p;
+  throw std::bad_alloc();
+}
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void operator delete[](void* p) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+
+using namespace gcrl;
+
+template <int Threads>
+void check_steady_state() {
+  using Env = env::Discretized<env::PointMass<env::Layout::Rooms>>;
+  using Policy = nn::GcslMlpPolicy<float, 2, 2, 9>;
+  nn::set_num_threads(Threads);
+  Env env;
+  Rng rng(0);
+  Policy policy(rng);
+  nn::Adam<float> adam(policy.parameters(), {5e-4, 0.9, 0.999, 1e-8, 0.0});
+  algo::TrajectoryBuffer<2> buffer(100, 50);
+  std::vector<float> states(100);
+  std::vector<int> actions(50);
+  for (int k = 0; k < 100; ++k) {
+    for (auto& s : states) s = float(rng.uniform(-0.5, 0.5));
+    for (auto& a : actions) a = int(rng.below(9));
+    buffer.add(states, actions);
+  }
+  Policy::Batch batch;
+  auto iteration = [&] {
+    algo::sample_hindsight_batch<Env>(buffer, 256, false, rng, batch);
+    policy.parameters().zero_grad();
+    policy.accumulate_gradients(batch);
+    adam.step(policy.parameters());
+    const auto goal = env.sample_goal(rng);
+    auto observation = env.reset(rng);
+    for (int t = 0; t < 50; ++t)
+      observation = env.step(policy.act(observation, goal, ActionMode::Sample, rng)).observation;
+  };
+  iteration();  // warm-up: workspaces are sized here
+  const long before = allocations.load();
+  Eigen::internal::set_is_malloc_allowed(false);
+  for (int i = 0; i < 5; ++i) iteration();
+  Eigen::internal::set_is_malloc_allowed(true);
+  CHECK(allocations.load() - before == 0);
+  nn::set_num_threads(1);
+}
+
+TEST_CASE("no allocation in a steady-state GCSL iteration, one thread") { check_steady_state<1>(); }
+TEST_CASE("no allocation in a steady-state GCSL iteration, two threads") { check_steady_state<2>(); }
