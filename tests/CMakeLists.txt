@@ -17,3 +17,7 @@ gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.c
 add_executable(test_no_allocation nn/test_no_allocation.cpp)
 target_link_libraries(test_no_allocation PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
 add_test(NAME test_no_allocation COMMAND test_no_allocation)
+
+if(GCRL_BUILD_EXAMPLES)
+  add_test(NAME test_gcsl_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_gcsl_cli.sh $<TARGET_FILE:gcsl>)
+endif()

@@ -143,7 +143,7 @@ constexpr int nc_max = 512;
 constexpr int mc_max = 240;
 
 inline __mmask16 lane_mask(int count) noexcept {
-  return count >= lanes ? __mmask16(0xFFFF) : __mmask16((1u << count) - 1u);
+  return count >= lanes ? __mmask16(0xFFFF) : count <= 0 ? __mmask16(0) : __mmask16((1u << count) - 1u);
 }
 
 // 16×16 transpose in registers: rows[t][q] -> rows[q][t]. (The maskz forms with a full
@@ -176,14 +176,14 @@ inline void transpose16(__m512 rows[16]) noexcept {
 }
 
 // Packs op(B)[p0:p0+kc, j0:j0+nc] into slivers of NR columns. Sliver s starts at
-// out + s·kc·NR and holds kc rows of its width rounded up to 16, zero-padded, so the
-// micro-kernel reads it with aligned full-vector loads.
-template <int NR>
+// out + s·kc·NR and holds kc rows of its width rounded up to 16 (FullWidth: to NR),
+// zero-padded, so the micro-kernel reads it with aligned full-vector loads.
+template <int NR, bool FullWidth>
 void pack_b(Trans tb, const float* b, Index ldb, Index p0, int kc, Index j0, int nc,
             float* out) noexcept {
   for (int s = 0; s * NR < nc; ++s) {
     const int width = std::min(NR, nc - s * NR);
-    const int vectors = (width + lanes - 1) / lanes;
+    const int vectors = FullWidth ? NR / lanes : (width + lanes - 1) / lanes;
     const int stride = vectors * lanes;
     float* dst = out + Index(s) * kc * NR;
     const Index col = j0 + Index(s) * NR;
@@ -245,8 +245,29 @@ void pack_a_rows(const float* a, Index lda, int kc, int rows, float* out) noexce
   }
 }
 
+// C[0:c_rows, 0:tile_rows] = alpha·tileᵀ + beta·C for a tile of Cᵀ (tile_rows ≤ 16 rows
+// with row stride `stride`): the write-back of the Cᵀ kernels, shared by all of them to
+// keep their code small.
+inline void store_transposed(const float* tile, int stride, int tile_rows, int c_rows, float* c, Index ldc,
+                             float alpha, float beta) noexcept {
+  const __mmask16 row_mask = lane_mask(tile_rows);
+  const __m512 alpha_v = _mm512_set1_ps(alpha), beta_v = _mm512_set1_ps(beta);
+  for (int l0 = 0; l0 < c_rows; l0 += lanes) {
+    __m512 block[16];
+    for (int t = 0; t < 16; ++t) block[t] = t < tile_rows ? _mm512_load_ps(tile + t * stride + l0) : _mm512_setzero_ps();
+    transpose16(block);
+    const int count = std::min(lanes, c_rows - l0);
+    for (int l = 0; l < count; ++l) {
+      float* row = c + Index(l0 + l) * ldc;
+      __m512 result = _mm512_mul_ps(block[l], alpha_v);
+      if (beta != 0.0f) result = _mm512_fmadd_ps(beta_v, _mm512_maskz_loadu_ps(row_mask, row), result);
+      _mm512_mask_storeu_ps(row, row_mask, result);
+    }
+  }
+}
+
 using Kernel = void (*)(int kc, const float* a, Index lda, const float* b, float* c, Index ldc,
-                        float alpha, float beta, __mmask16 last_mask, int rows) noexcept;
+                        float alpha, float beta, __mmask16 last_mask, int limit) noexcept;
 
 // One Rows×(NV·16) tile of C: acc = op(A)[tile rows, :kc] · Bsliver, then
 // C = alpha·acc + beta·C (beta == 0: C is not read). APacked: a is a k-major sliver with
@@ -254,11 +275,12 @@ using Kernel = void (*)(int kc, const float* a, Index lda, const float* b, float
 // The last of the NV column vectors is stored under last_mask.
 // TransC: the tile is of Cᵀ (the narrow-product path below), so it is transposed in
 // registers and stored as NV·16 rows of C with Rows ≤ 16 elements each.
-// rows: of the Rows computed, how many are stored (< Rows only in the edge tile of a
-// kernel instantiated for its full height alone, whose packed A is zero-padded).
+// limit: of the Rows computed, how many are stored (< Rows only in the edge tile of a
+// kernel instantiated for its full height alone, whose packed A is zero-padded); for
+// TransC, how many of the NV·16 columns (rows of C) are stored.
 template <int Rows, int NV, bool APacked, int MRPack, bool TransC>
 void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, Index ldc,
-                  float alpha, float beta, __mmask16 last_mask, int rows) noexcept {
+                  float alpha, float beta, __mmask16 last_mask, int limit) noexcept {
   __m512 acc[Rows][NV];
 #pragma GCC unroll 32
   for (int i = 0; i < Rows; ++i) {
@@ -297,26 +319,19 @@ void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, I
   const __m512 beta_v = _mm512_set1_ps(beta);
   if constexpr (TransC) {
     static_assert(Rows <= lanes);
-    (void)rows;  // the Cᵀ kernels are instantiated for every height
-    constexpr __mmask16 row_mask = __mmask16((1u << Rows) - 1u);
-    for (int v = 0; v < NV; ++v) {
-      __m512 block[16];
-#pragma GCC unroll 16
-      for (int t = 0; t < 16; ++t) block[t] = t < Rows ? acc[t][v] : _mm512_setzero_ps();
-      transpose16(block);
-      const int c_rows = v == NV - 1 ? __builtin_popcount(last_mask) : lanes;
-      for (int l = 0; l < c_rows; ++l) {
-        float* row = c + (Index(v) * lanes + l) * ldc;
-        __m512 result = _mm512_mul_ps(block[l], alpha_v);
-        if (beta != 0.0f) result = _mm512_fmadd_ps(beta_v, _mm512_maskz_loadu_ps(row_mask, row), result);
-        _mm512_mask_storeu_ps(row, row_mask, result);
-      }
+    (void)last_mask;
+    alignas(64) float tile[Rows * NV * lanes];
+#pragma GCC unroll 32
+    for (int i = 0; i < Rows; ++i) {
+#pragma GCC unroll 4
+      for (int v = 0; v < NV; ++v) _mm512_store_ps(tile + (i * NV + v) * lanes, acc[i][v]);
     }
+    store_transposed(tile, NV * lanes, Rows, limit, c, ldc, alpha, beta);
     return;
   }
 #pragma GCC unroll 32
   for (int i = 0; i < Rows; ++i) {
-    if (i >= rows) break;
+    if (i >= limit) break;
     float* row = c + i * ldc;
 #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v) {
@@ -328,21 +343,23 @@ void micro_kernel(int kc, const float* a, Index lda, const float* b, float* c, I
   }
 }
 
-// kernels[(rows-RowsMin)·NVMax + (vectors-1)]: a kernel for every tile height in
-// [RowsMin, MR] and width in [1, NVMax] vectors. Each is ~1-3 KiB of code and compile
-// time, so the tables stay small: tile heights a dispatch can't produce aren't built.
-template <int MR, int RowsMin, int NVMax, bool APacked, bool TransC, std::size_t... I>
+// kernels[(rows-RowsMin)·widths + (vectors-NVMin)]: a kernel for every tile height in
+// [RowsMin, MR] and width in [NVMin, NVMax] vectors. Each costs ~1–2 KiB of code and
+// its share of compile time, so the tables hold only the shapes a dispatch produces.
+template <int MR, int RowsMin, int NVMin, int NVMax, bool APacked, bool TransC, std::size_t... I>
 constexpr std::array<Kernel, sizeof...(I)> make_kernels(std::index_sequence<I...>) noexcept {
-  return {&micro_kernel<RowsMin + int(I) / NVMax, int(I) % NVMax + 1, APacked, MR, TransC>...};
+  constexpr int widths = NVMax - NVMin + 1;
+  return {&micro_kernel<RowsMin + int(I) / widths, NVMin + int(I) % widths, APacked, MR, TransC>...};
 }
-template <int MR, int RowsMin, int NVMax, bool APacked, bool TransC>
-inline constexpr auto kernels =
-    make_kernels<MR, RowsMin, NVMax, APacked, TransC>(std::make_index_sequence<(MR - RowsMin + 1) * NVMax>{});
+template <int MR, int RowsMin, int NVMin, int NVMax, bool APacked, bool TransC>
+inline constexpr auto kernels = make_kernels<MR, RowsMin, NVMin, NVMax, APacked, TransC>(
+    std::make_index_sequence<(MR - RowsMin + 1) * (NVMax - NVMin + 1)>{});
 
 // The single-threaded product with an MR×(NVMax·16) register tile. Edge tiles of height
 // in [RowsMin, MR) get their own kernels; with RowsMin == MR, they are computed at full
 // height from a zero-padded copy of their rows and only `rows` are stored. TransC: the
-// product computed is Cᵀ, and c, ldc describe the row-major C it is stored into.
+// product computed is Cᵀ, and c, ldc describe the row-major C it is stored into; its
+// column edge is computed at full width too (from zero-padded B slivers).
 template <int MR, int NVMax, bool TransC, int RowsMin>
 void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
                  const float* b, Index ldb, float beta, float* c, Index ldc) {
@@ -359,15 +376,16 @@ void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const flo
                        : (RowsMin > 1 ? std::size_t(MR) * kc_block : 0);
   float* const b_pack = thread_workspace().get(b_size + a_size);
   float* const a_pack = b_pack + b_size;
-  const auto& packed_kernels = kernels<MR, RowsMin, NVMax, true, TransC>;
-  const auto& direct_kernels = kernels<MR, RowsMin, NVMax, false, TransC>;
+  constexpr int NVMin = TransC ? NVMax : 1;
+  const auto& packed_kernels = kernels<MR, RowsMin, NVMin, NVMax, true, TransC>;
+  const auto& direct_kernels = kernels<MR, RowsMin, NVMin, NVMax, false, TransC>;
 
   for (int p0 = 0; p0 < k; p0 += kc_block) {
     const int kc = std::min(kc_block, k - p0);
     const float beta_block = p0 == 0 ? beta : 1.0f;  // later k blocks accumulate
     for (int j0 = 0; j0 < n; j0 += nc_block) {
       const int nc = std::min(nc_block, n - j0);
-      pack_b<NR>(tb, b, ldb, p0, kc, j0, nc, b_pack);
+      pack_b<NR, TransC>(tb, b, ldb, p0, kc, j0, nc, b_pack);
       for (int i0 = 0; i0 < m; i0 += mc_block) {
         const int mc = std::min(mc_block, m - i0);
         if (ta == Trans::Yes) pack_a_transposed<MR>(a, lda, p0, kc, i0, mc, a_pack);
@@ -381,16 +399,18 @@ void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const flo
             const int rows = std::min(MR, mc - r * MR);
             const Index row = Index(i0) + Index(r) * MR;
             float* c_tile = TransC ? c + col * ldc + row : c + row * ldc + col;
-            const int variant = (std::max(rows, RowsMin) - RowsMin) * NVMax + (vectors - 1);
+            const int variant =
+                (std::max(rows, RowsMin) - RowsMin) * (NVMax - NVMin + 1) + (std::max(vectors, NVMin) - NVMin);
+            const int limit = TransC ? width : rows;
             if (ta == Trans::Yes) {
               packed_kernels[variant](kc, a_pack + Index(r) * kc * MR, lda, b_sliver, c_tile, ldc, alpha, beta_block,
-                                      last_mask, rows);
+                                      last_mask, limit);
             } else if (rows < RowsMin) {
               pack_a_rows<MR>(a + row * lda + p0, lda, kc, rows, a_pack);
-              packed_kernels[variant](kc, a_pack, lda, b_sliver, c_tile, ldc, alpha, beta_block, last_mask, rows);
+              packed_kernels[variant](kc, a_pack, lda, b_sliver, c_tile, ldc, alpha, beta_block, last_mask, limit);
             } else {
               direct_kernels[variant](kc, a + row * lda + p0, lda, b_sliver, c_tile, ldc, alpha, beta_block,
-                                      last_mask, rows);
+                                      last_mask, limit);
             }
           }
         }

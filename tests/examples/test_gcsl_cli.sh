@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The gcsl program as a user meets it: bad input is refused with the usage and a non-zero
+# exit; a run killed at any moment resumes from its last checkpoint and ends exactly where
+# an uninterrupted run with the same seed ends (the final weights are byte-identical).
+set -euo pipefail
+gcsl=$1
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+fail() { echo "FAIL: $*" >&2; exit 1; }
+
+expect_refusal() {  # expected-text, arguments...
+  local text=$1; shift
+  set +e
+  "$gcsl" "$@" > "$work/out.txt" 2>&1
+  local rc=$?
+  set -e
+  [[ $rc -ne 0 ]] || fail "gcsl $* exited 0"
+  grep -q -- "$text" "$work/out.txt" || fail "gcsl $* did not say '$text': $(cat "$work/out.txt")"
+}
+expect_refusal "unknown option '--bogus'" --bogus 1
+expect_refusal "usage: gcsl" --bogus 1
+expect_refusal "unknown environment 'moon'" --env moon --out "$work/x"
+expect_refusal "unknown policy 'rnn'" --policy rnn --out "$work/x"
+expect_refusal "--steps needs an integer" --steps ten --out "$work/x"
+expect_refusal "--steps needs an integer" --steps -5 --out "$work/x"
+expect_refusal "needs a value" --seed
+expect_refusal "cannot resume" --resume "$work/nothing-here"
+
+args=(--env pointmass-empty --policy mlp --steps 6000 --seed 3 --eval-every 1000 --eval-episodes 5 --quiet)
+"$gcsl" "${args[@]}" --out "$work/whole" > /dev/null 2>&1
+
+# Kill a second run with SIGKILL part-way, then resume it.
+"$gcsl" "${args[@]}" --out "$work/killed" > /dev/null 2>&1 &
+pid=$!
+for _ in $(seq 1 200); do
+  if [[ -f "$work/killed/curve.csv" ]] && (( $(wc -l < "$work/killed/curve.csv") >= 4 )); then break; fi
+  sleep 0.05
+done
+kill -9 "$pid" 2> /dev/null || true
+wait "$pid" 2> /dev/null || true
+[[ -f "$work/killed/checkpoint.safetensors" ]] || fail "no checkpoint after the kill"
+[[ ! -f "$work/killed/summary.json" ]] || fail "the killed run had already finished: make it longer"
+"$gcsl" --resume "$work/killed" > /dev/null 2>&1
+
+cmp -s "$work/whole/policy.safetensors" "$work/killed/policy.safetensors" || fail "resumed weights differ"
+# Same curve apart from wall-clock: rows of the interrupted session are replaced, not repeated.
+cut -d, -f1-4,6- "$work/whole/curve.csv" > "$work/a.csv"
+cut -d, -f1-4,6- "$work/killed/curve.csv" > "$work/b.csv"
+cmp -s "$work/a.csv" "$work/b.csv" || fail "resumed curve differs: $(diff "$work/a.csv" "$work/b.csv" | head)"
+grep -q '"resumed": true' "$work/killed/summary.json" || fail "summary does not say resumed"
+grep -q '"final_success_ratio"' "$work/whole/summary.json" || fail "summary lacks final_success_ratio"
+echo "test_gcsl_cli: passed"
