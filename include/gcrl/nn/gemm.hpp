@@ -40,9 +40,15 @@ namespace gcrl::nn {
 
 enum class Trans : bool { No = false, Yes = true };
 
+namespace detail {
+inline void allocate_thread_workspace();
+}
+
 // Threads used by gemm (the caller included); a persistent pool, resized here only.
 // Not to be called while another thread is inside gemm.
-inline void set_num_threads(int n) { detail::ThreadPool::instance().resize(std::clamp(n, 1, 64)); }
+inline void set_num_threads(int n) {
+  detail::ThreadPool::instance().resize(std::clamp(n, 1, 64), &detail::allocate_thread_workspace);
+}
 inline int num_threads() { return detail::ThreadPool::instance().size(); }
 
 namespace detail {
@@ -96,7 +102,14 @@ inline std::atomic<long>& workspace_allocations() noexcept {
   return count;
 }
 
-// One thread's packing buffer: 64-byte aligned, grown on demand, never shrunk.
+// Packing buffer floats per thread: the cache blocking (kc ≤ 256, nc ≤ 512, mc ≤ 240, see
+// avx512::gemm_serial) bounds what any product needs, so each thread allocates once, at
+// its first product or when the pool starts it, and never again. Untouched pages of it
+// cost nothing.
+inline constexpr std::size_t workspace_floats = std::size_t(512 + 64 + 240 + 24) * 256;
+
+// One thread's packing buffer: 64-byte aligned, allocated once (grown, should a caller
+// ever ask for more than workspace_floats), never shrunk.
 class Workspace {
  public:
   Workspace() = default;
@@ -105,12 +118,11 @@ class Workspace {
   ~Workspace() { release(); }
 
   float* get(std::size_t floats) {
-    if (floats > capacity_) {
+    if (data_ == nullptr || floats > capacity_) {
       release();
-      // Round up to 64 KiB so a slightly larger product does not trigger another growth.
-      const std::size_t rounded = (floats + 16383) / 16384 * 16384;
-      data_ = static_cast<float*>(::operator new(rounded * sizeof(float), std::align_val_t{64}));
-      capacity_ = rounded;
+      const std::size_t size = std::max(floats, workspace_floats);
+      data_ = static_cast<float*>(::operator new(size * sizeof(float), std::align_val_t{64}));
+      capacity_ = size;
       workspace_allocations().fetch_add(1, std::memory_order_relaxed);
     }
     return data_;
@@ -131,6 +143,8 @@ inline Workspace& thread_workspace() {
   return workspace;
 }
 
+inline void allocate_thread_workspace() { (void)thread_workspace().get(0); }
+
 #if defined(__AVX512F__)
 namespace avx512 {
 
@@ -141,6 +155,8 @@ constexpr int lanes = 16;
 constexpr int kc_max = 256;
 constexpr int nc_max = 512;
 constexpr int mc_max = 240;
+// Largest B panel (nc rounded up to a sliver) plus largest A panel (mc rounded up to a tile).
+static_assert(std::size_t(nc_max + 64 + mc_max + 24) * kc_max <= workspace_floats);
 
 inline __mmask16 lane_mask(int count) noexcept {
   return count >= lanes ? __mmask16(0xFFFF) : count <= 0 ? __mmask16(0) : __mmask16((1u << count) - 1u);
@@ -374,6 +390,7 @@ void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const flo
   const std::size_t a_size =
       ta == Trans::Yes ? std::size_t((std::min(m, mc_block) + MR - 1) / MR) * MR * kc_block
                        : (RowsMin > 1 ? std::size_t(MR) * kc_block : 0);
+  assert(b_size + a_size <= workspace_floats);
   float* const b_pack = thread_workspace().get(b_size + a_size);
   float* const a_pack = b_pack + b_size;
   constexpr int NVMin = TransC ? NVMax : 1;

@@ -45,7 +45,9 @@ class ThreadPool {
   // Total threads that run a task, the caller included. Not to be called while a task runs.
   int size() const noexcept { return static_cast<int>(workers_.size()) + 1; }
 
-  void resize(int threads) {
+  // worker_init runs first on each new worker, and resize returns only when all have run
+  // it: a worker's thread-local buffers are then allocated here, not in a later task.
+  void resize(int threads, void (*worker_init)() = nullptr) {
     if (threads < 1) threads = 1;
     if (threads == size()) return;
     stop_workers();
@@ -54,7 +56,15 @@ class ThreadPool {
     // The workers start from the current generation, so a task posted before one of them
     // is scheduled is still seen as new.
     const std::uint32_t seen = generation_.load(std::memory_order_acquire);
-    for (int w = 1; w < threads; ++w) workers_.emplace_back([this, seen] { worker_loop(seen); });
+    std::atomic<int> started{0};
+    for (int w = 1; w < threads; ++w) {
+      workers_.emplace_back([this, seen, worker_init, &started] {
+        if (worker_init != nullptr) worker_init();
+        started.fetch_add(1, std::memory_order_release);
+        worker_loop(seen);
+      });
+    }
+    while (started.load(std::memory_order_acquire) != threads - 1) std::this_thread::yield();
   }
 
   // Runs task(context, part, parts) for every part on the caller and the workers and
