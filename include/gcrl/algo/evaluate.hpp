@@ -9,6 +9,7 @@
 #include <cmath>
 
 #include "gcrl/algo/gcsl_policy.hpp"
+#include "gcrl/core/categorical.hpp"
 #include "gcrl/core/random.hpp"
 #include "gcrl/env/goal_env.hpp"
 
@@ -21,21 +22,6 @@ struct EvaluationResult {
   double top_action_share = 0.0;  // share of the most frequent action among those taken
   int episodes = 0;
 };
-
-namespace detail {
-template <class Derived>
-double entropy_of_logits(const Eigen::MatrixBase<Derived>& logits) {
-  const double max_logit = double(logits.maxCoeff());
-  double total = 0.0, weighted = 0.0;
-  for (Eigen::Index i = 0; i < logits.size(); ++i) {
-    const double shifted = double(logits(i)) - max_logit;
-    const double e = std::exp(shifted);
-    total += e;
-    weighted += e * shifted;
-  }
-  return std::log(total) - weighted / total;
-}
-}  // namespace detail
 
 // Runs `episodes` greedy episodes of `horizon` steps. The rng draws the goals and starts.
 template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy>
@@ -52,12 +38,11 @@ EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, R
     policy.reset_episode();
     for (int t = 0; t < horizon; ++t) {
       const auto& logits = policy.logits(observation, goal);
-      entropy_sum += detail::entropy_of_logits(logits);
-      Eigen::Index action = 0;
-      logits.maxCoeff(&action);
+      entropy_sum += softmax_entropy(logits);
+      const int action = argmax(logits);
       ++counts[std::size_t(action)];
       ++decisions;
-      observation = env.step(static_cast<int>(action)).observation;
+      observation = env.step(action).observation;
     }
     const double distance = Env::goal_distance(Env::achieved_goal(observation), goal);
     distance_sum += distance;

@@ -6,10 +6,10 @@
 
 #include <span>
 
+#include "gcrl/core/categorical.hpp"
+#include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/core/parameter_arena.hpp"
 #include "gcrl/core/random.hpp"
-#include "gcrl/nn/categorical.hpp"
-#include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/nn/losses.hpp"
 #include "gcrl/nn/mlp.hpp"
 

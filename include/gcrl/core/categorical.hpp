@@ -8,7 +8,7 @@
 #include "gcrl/core/random.hpp"
 #include "gcrl/core/tensor.hpp"
 
-namespace gcrl::nn {
+namespace gcrl {
 
 template <class Derived>
 int argmax(const Eigen::MatrixBase<Derived>& logits) {
@@ -51,4 +51,4 @@ int select_action(const Eigen::MatrixBase<Derived>& logits, ActionMode mode, Rng
   return mode == ActionMode::Greedy ? argmax(logits) : sample_softmax(logits, rng);
 }
 
-}  // namespace gcrl::nn
+}  // namespace gcrl

@@ -1,0 +1,85 @@
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "gcrl/core/categorical.hpp"
+#include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/core/random.hpp"
+#include "gcrl/core/tensor.hpp"
+
+using namespace gcrl;
+
+TEST_CASE("Rng: seeded, reproducible, and its state round-trips") {
+  Rng a(42), b(42), c(43);
+  for (int i = 0; i < 100; ++i) CHECK(a() == b());
+  CHECK(a() != c());
+  const auto state = a.state();
+  const auto next = a();
+  a.set_state(state);
+  CHECK(a() == next);
+}
+
+TEST_CASE("Rng: uniform, below and normal have the right moments") {
+  Rng rng(1);
+  constexpr int n = 200'000;
+  double sum = 0, sum_sq = 0, normal_sum = 0, normal_sq = 0;
+  std::vector<int> counts(7, 0);
+  int outside = 0;
+  for (int i = 0; i < n; ++i) {
+    const double u = rng.uniform();
+    outside += u < 0.0 || u >= 1.0;
+    sum += u;
+    sum_sq += u * u;
+    ++counts[std::size_t(rng.below(7))];
+    const double z = rng.normal();
+    normal_sum += z;
+    normal_sq += z * z;
+  }
+  CHECK(outside == 0);
+  CHECK(sum / n == doctest::Approx(0.5).epsilon(0.01));
+  CHECK(sum_sq / n - (sum / n) * (sum / n) == doctest::Approx(1.0 / 12).epsilon(0.02));
+  for (int c : counts) CHECK(double(c) / n == doctest::Approx(1.0 / 7).epsilon(0.03));
+  CHECK(std::abs(normal_sum / n) < 0.01);
+  CHECK(normal_sq / n == doctest::Approx(1.0).epsilon(0.02));
+}
+
+TEST_CASE("categorical: sampling follows the softmax; entropy and argmax") {
+  Rng rng(2);
+  RowVec<double, 3> logits(0.0, std::log(2.0), std::log(5.0));  // probabilities 1/8, 2/8, 5/8
+  std::vector<int> counts(3, 0);
+  constexpr int n = 160'000;
+  for (int i = 0; i < n; ++i) ++counts[std::size_t(sample_softmax(logits, rng))];
+  CHECK(double(counts[0]) / n == doctest::Approx(1.0 / 8).epsilon(0.03));
+  CHECK(double(counts[1]) / n == doctest::Approx(2.0 / 8).epsilon(0.03));
+  CHECK(double(counts[2]) / n == doctest::Approx(5.0 / 8).epsilon(0.03));
+  CHECK(argmax(logits) == 2);
+  const double p[3] = {1.0 / 8, 2.0 / 8, 5.0 / 8};
+  CHECK(softmax_entropy(logits) == doctest::Approx(-(p[0] * std::log(p[0]) + p[1] * std::log(p[1]) + p[2] * std::log(p[2]))));
+  RowVec<double, 9> uniform = RowVec<double, 9>::Constant(3.0);
+  CHECK(softmax_entropy(uniform) == doctest::Approx(std::log(9.0)));
+  CHECK(select_action(logits, ActionMode::Greedy, rng) == 2);
+}
+
+TEST_CASE("parameter arena: aligned named tensors, overflow is an error") {
+  using Arena = ParameterArena<float>;
+  Arena arena(Arena::footprint(10) + Arena::footprint(3));
+  auto a = arena.take("a", {2, 5});
+  auto b = arena.take("b", {3});
+  CHECK(reinterpret_cast<std::uintptr_t>(a.value) % 64 == 0);
+  CHECK(reinterpret_cast<std::uintptr_t>(b.value) % 64 == 0);
+  CHECK(reinterpret_cast<std::uintptr_t>(b.grad) % 64 == 0);
+  CHECK(arena.parameter_count() == 13);
+  CHECK(arena.find("b")->offset == Arena::footprint(10));
+  CHECK(arena.find("c") == nullptr);
+  CHECK_THROWS_WITH_AS(arena.take("c", {1}), doctest::Contains("overflow while adding 'c'"), gcrl::Error);
+  b.grad[0] = 5;
+  arena.zero_grad();
+  CHECK(b.grad[0] == 0);
+}
+
+TEST_CASE("Rows falls back to column-major for one column") {
+  CHECK(Rows<float, 4>::IsRowMajor);
+  CHECK_FALSE(Rows<float, 1>::IsRowMajor);
+}
