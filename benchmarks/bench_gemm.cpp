@@ -31,7 +31,7 @@ struct Shape {
 
 // Layers of 16→400→400→9 and 4→400→300→9 at batch 256 (the others repeat these shapes).
 constexpr Shape shapes[] = {
-    {Kind::Forward, 256, 16, 400},     {Kind::Forward, 256, 400, 400},   {Kind::Forward, 256, 400, 300},
+    {Kind::Forward, 256, 4, 400},      {Kind::Forward, 256, 16, 400},     {Kind::Forward, 256, 400, 400},   {Kind::Forward, 256, 400, 300},
     {Kind::Forward, 256, 400, 9},      {Kind::InputGrad, 256, 400, 400}, {Kind::InputGrad, 256, 400, 300},
     {Kind::InputGrad, 256, 400, 9},    {Kind::WeightGrad, 256, 16, 400}, {Kind::WeightGrad, 256, 400, 400},
     {Kind::WeightGrad, 256, 400, 300}, {Kind::WeightGrad, 256, 400, 9},  {Kind::WeightGrad, 256, 4, 400},

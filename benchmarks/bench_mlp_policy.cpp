@@ -8,6 +8,7 @@
 
 #include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/bf16_inference.hpp"
 #include "gcrl/nn/mlp_policy.hpp"
 
 namespace {
@@ -73,6 +74,23 @@ void infer_batch1(benchmark::State& state) {
   }
 }
 
+// The same through the opt-in bf16 copy of the weights (gcrl/nn/bf16_inference.hpp).
+template <int Obs, int Goal, int Actions, int... Hidden>
+void infer_batch1_bf16(benchmark::State& state) {
+  using Policy = gcrl::nn::MlpPolicy<float, Obs, Goal, Actions, Hidden...>;
+  gcrl::Rng rng(0);
+  Policy policy(rng);
+  gcrl::nn::Bf16Actor<Policy> actor(policy);
+  gcrl::Vec<double, Obs> observation;
+  gcrl::Vec<double, Goal> goal;
+  for (int i = 0; i < Obs; ++i) observation[i] = rng.normal();
+  for (int i = 0; i < Goal; ++i) goal[i] = rng.normal();
+  for (auto _ : state) {
+    observation[0] += 1e-6;
+    benchmark::DoNotOptimize(actor.logits(observation, goal).data());
+  }
+}
+
 // Workload a: obs+goal -> 400 -> 400 -> actions, and the report's 400 -> 300 policies.
 BENCHMARK(train_step<4, 4, 9, 400, 400>)->Name("a_gcsl_mlp_train/obs4+goal4-400x2-9")->Arg(1)->Arg(2)->UseRealTime();
 BENCHMARK(train_step<8, 8, 9, 400, 400>)->Name("a_gcsl_mlp_train/obs8+goal8-400x2-9")->Arg(1)->Arg(2)->UseRealTime();
@@ -83,5 +101,8 @@ BENCHMARK(train_step<8, 5, 4, 400, 300>)->Name("a_gcsl_mlp_train/lunar-400-300-4
 BENCHMARK(infer_batch1<4, 4, 9, 400, 400>)->Name("f_infer_b1/mlp-obs4+goal4-9");
 BENCHMARK(infer_batch1<8, 8, 9, 400, 400>)->Name("f_infer_b1/mlp-obs8+goal8-9");
 BENCHMARK(infer_batch1<2, 2, 9, 400, 300>)->Name("f_infer_b1/pointmass-400-300-9");
+BENCHMARK(infer_batch1_bf16<4, 4, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs4+goal4-9");
+BENCHMARK(infer_batch1_bf16<8, 8, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs8+goal8-9");
+BENCHMARK(infer_batch1_bf16<2, 2, 9, 400, 300>)->Name("f_infer_b1_bf16/pointmass-400-300-9");
 
 }  // namespace

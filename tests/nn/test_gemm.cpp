@@ -124,6 +124,35 @@ TEST_CASE("gemm: every transpose combination and edge tile, sizes 1..70") {
   }
 }
 
+TEST_CASE("gemm: products with 1 to 4 rows (the batch-1 kernels) or 1 to 4 columns") {
+  std::mt19937 rng(4321);
+  // n: edge blocks of 1..15 rows of W and of 1..127 columns of B; k: vector tails.
+  const int widths[] = {1, 3, 4, 5, 8, 9, 12, 13, 16, 17, 31, 64, 100, 129, 300, 400};
+  for (Trans ta : both) {
+    for (Trans tb : both) {
+      for (int m = 1; m <= 4; ++m) {
+        for (int n : widths) {
+          for (int k : {1, 4, 8, 15, 16, 17, 33, 400}) run_and_check(ta, tb, m, n, k, (n + k) % 3 * 3, 1.0f, 0.0f, rng);
+        }
+        for (float alpha : {-0.5f, 2.0f}) {
+          for (float beta : {0.0f, 1.0f, -0.75f}) {
+            run_and_check(ta, tb, m, 37, 29, 5, alpha, beta, rng);
+            run_and_check(ta, tb, m, 400, 301, 1, alpha, beta, rng);
+          }
+        }
+        run_and_check(ta, tb, m, 45, 70, 2, 1.0f, 0.0f, rng, true);  // beta == 0 overwrites NaN
+        // 1 to 4 columns (computed as Cᵀ): a 4-wide input layer's weight gradient.
+        const int n = m;
+        for (int rows : {5, 17, 70, 400}) {
+          for (int k : {1, 16, 33, 256}) run_and_check(ta, tb, rows, n, k, (rows + k) % 3 * 2, 1.0f, 0.0f, rng);
+        }
+        for (float beta : {0.0f, 1.0f, -0.75f}) run_and_check(ta, tb, 301, n, 57, 3, -1.5f, beta, rng);
+        run_and_check(ta, tb, 45, n, 70, 2, 1.0f, 0.0f, rng, true);
+      }
+    }
+  }
+}
+
 TEST_CASE("gemm: alpha, beta, padded leading dimensions") {
   std::mt19937 rng(99);
   for (Trans ta : both) {
@@ -237,6 +266,8 @@ TEST_CASE("gemm: no allocation in steady state") {
         problems.push_back(make_problem(ta, tb, 256, 400, 400, 0, rng));
         problems.push_back(make_problem(ta, tb, 256, 9, 300, 0, rng));
         problems.push_back(make_problem(ta, tb, 100, 4, 256, 0, rng));
+        problems.push_back(make_problem(ta, tb, 1, 400, 400, 0, rng));
+        problems.push_back(make_problem(ta, tb, 3, 9, 300, 0, rng));
       }
     }
     auto run_all = [&] {

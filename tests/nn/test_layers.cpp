@@ -1,12 +1,16 @@
 #include <doctest/doctest.h>
 
+#include <cstdint>
+#include <type_traits>
 #include <vector>
 
 #include "../gradient_check.hpp"
 #include "gcrl/nn/activations.hpp"
+#include "gcrl/nn/bf16_inference.hpp"
 #include "gcrl/nn/linear.hpp"
 #include "gcrl/nn/losses.hpp"
 #include "gcrl/nn/mlp.hpp"
+#include "gcrl/nn/mlp_policy.hpp"
 
 using namespace gcrl;
 using namespace gcrl::nn;
@@ -155,4 +159,63 @@ TEST_CASE("mean squared error: value and gradient") {
   };
   std::span<double> xs(p.data(), std::size_t(p.size()));
   CHECK(testing::max_gradient_error(xs, std::span<const double>(grad.data(), std::size_t(grad.size())), f) < 1e-6);
+}
+
+// The opt-in bf16 inference copy (gcrl/nn/bf16_inference.hpp) against fp32: the logit error
+// stays within a few bf16 roundings of the logits' scale, and the greedy action agrees
+// wherever the fp32 logits are not nearly tied.
+TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up new weights") {
+  auto check = [](auto policy_tag, int seed) {
+    using Policy = typename decltype(policy_tag)::type;
+    Rng rng{std::uint64_t(seed)};
+    Policy policy(rng);
+    Bf16Actor<Policy> actor(policy);
+    Vec<double, Policy::obs_dim> observation;
+    Vec<double, Policy::goal_dim> goal;
+    auto randomize = [&] {
+      for (int i = 0; i < Policy::obs_dim; ++i) observation[i] = 2.0 * rng.normal();
+      for (int i = 0; i < Policy::goal_dim; ++i) goal[i] = 2.0 * rng.normal();
+    };
+    auto compare = [&](int samples) {
+      double worst = 0;  // |Δlogit| / (max |logit| + 1)
+      int agree = 0, clear = 0, clear_agree = 0;
+      for (int n = 0; n < samples; ++n) {
+        randomize();
+        const typename Policy::Logits exact = policy.logits(observation, goal);
+        const typename Policy::Logits approx = actor.logits(observation, goal);
+        const double scale = exact.cwiseAbs().maxCoeff() + 1.0;
+        worst = std::max(worst, double((approx - exact).cwiseAbs().maxCoeff()) / scale);
+        int best = 0, best_approx = 0;
+        exact.maxCoeff(&best);
+        approx.maxCoeff(&best_approx);
+        agree += best == best_approx;
+        typename Policy::Logits others = exact;
+        others[best] = -1e30f;
+        if (exact[best] - others.maxCoeff() > 0.02 * scale) {  // not a near tie (> 2× the error bound)
+          ++clear;
+          clear_agree += best == best_approx;
+        }
+      }
+      MESSAGE("bf16 worst relative logit error " << worst << ", argmax agreement " << agree << "/" << samples);
+      CHECK(worst < 0.01);  // measured: ≤ 0.0026
+      CHECK(agree >= samples * 95 / 100);
+      CHECK(clear_agree == clear);
+    };
+    compare(500);
+    // New weights reach the copy only through sync().
+    policy.network().template layer<Policy::Network::num_layers - 1>().bias[3] += 1000.0f;
+    randomize();
+    int stale = 0;
+    actor.logits(observation, goal).maxCoeff(&stale);
+    actor.sync(policy);
+    int fresh = 0;
+    actor.logits(observation, goal).maxCoeff(&fresh);
+    CHECK(fresh == 3);
+    compare(100);
+  };
+  check(std::type_identity<MlpPolicy<float, 4, 4, 9, 400, 400>>{}, 1);
+  check(std::type_identity<MlpPolicy<float, 8, 8, 9, 400, 400>>{}, 2);
+  check(std::type_identity<MlpPolicy<float, 2, 2, 9, 400, 300>>{}, 3);
+  // Odd widths: an odd input count, output groups of 2 + 1 blocks, a single-block layer.
+  check(std::type_identity<MlpPolicy<float, 3, 2, 5, 37, 21>>{}, 4);
 }

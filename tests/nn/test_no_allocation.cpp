@@ -14,6 +14,7 @@
 #include "gcrl/env/discretized.hpp"
 #include "gcrl/env/point_mass.hpp"
 #include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/bf16_inference.hpp"
 #include "gcrl/nn/mlp_policy.hpp"
 
 namespace {
@@ -56,6 +57,7 @@ void check_steady_state() {
   Rng rng(0);
   Policy policy(rng);
   nn::Adam<float> adam(policy.parameters(), {5e-4, 0.9, 0.999, 1e-8, 0.0});
+  nn::Bf16Actor<Policy> bf16_actor(policy);  // the opt-in reduced-precision acting path
   algo::TrajectoryBuffer<2> buffer(100, 50);
   std::vector<float> states(100);
   std::vector<int> actions(50);
@@ -74,6 +76,9 @@ void check_steady_state() {
     auto observation = env.reset(rng);
     for (int t = 0; t < 50; ++t)
       observation = env.step(policy.act(observation, goal, ActionMode::Sample, rng)).observation;
+    bf16_actor.sync(policy);
+    for (int t = 0; t < 10; ++t)
+      observation = env.step(bf16_actor.act(observation, goal, ActionMode::Greedy, rng)).observation;
   };
   iteration();  // warm-up: workspaces are sized here
   const long before = allocations.load();

@@ -13,8 +13,10 @@
 // register-blocked MR×NR FMA micro-kernel (6×64: 24 accumulators) computes each C tile,
 // with masked loads/stores for the edge tiles. Narrow products (a 9-wide output layer, a
 // 4-wide input layer's weight gradient) use other tiles, or compute Cᵀ, so the FMA pipes
-// still see enough independent accumulators (gemm_serial_dispatch). Every other case (double, no AVX-512) runs a plain loop that is
-// correct and allocation-free but not fast.
+// still see enough independent accumulators (gemm_serial_dispatch). Products with at most 4
+// rows (batch-1 inference: x·Wᵀ as dot products with W's rows, no packing) or 4 columns
+// (computed as Cᵀ the same way) read B in place (gemm_few_rows_or_columns). Every other case
+// (double, no AVX-512) runs a plain loop that is correct and allocation-free but not fast.
 //
 // Threads: set_num_threads(2) makes large enough products split their columns (or rows)
 // between the caller and a persistent worker (thread_pool.hpp).
@@ -436,8 +438,211 @@ void gemm_serial(Trans ta, Trans tb, int m, int n, int k, float alpha, const flo
   }
 }
 
+// ---- Products with few rows (m ≤ 4: batch-1 inference) --------------------------------
+// With a handful of rows every element of B is used at most 4 times, so packing B (for
+// x·Wᵀ: transposing it) costs as much as the product itself. These kernels read B in place.
+
+// lane l of the result = the sum of v[l]'s lanes (a transpose folded into the adds:
+// 15 adds and 30 shuffles for 16 dot products).
+// (Inlined, with fresh locals at each level, so that the accumulators stay in registers.)
+#if defined(__GNUC__)
+__attribute__((always_inline))
+#endif
+inline __m512 reduce16(const __m512 (&v)[16]) noexcept {
+  constexpr __mmask16 all = 0xFFFF;
+  __m512 s[8], w[4], z[2];
+#pragma GCC unroll 16
+  for (int t = 0; t < 8; ++t) {  // lanes 0, 2 of each 128-bit lane: v[2t]; 1, 3: v[2t+1]
+    s[t] = _mm512_add_ps(_mm512_maskz_unpacklo_ps(all, v[2 * t], v[2 * t + 1]),
+                         _mm512_maskz_unpackhi_ps(all, v[2 * t], v[2 * t + 1]));
+  }
+#pragma GCC unroll 16
+  for (int u = 0; u < 4; ++u) {  // lane q of each 128-bit lane: v[4u+q]
+    w[u] = _mm512_add_ps(_mm512_maskz_shuffle_ps(all, s[2 * u], s[2 * u + 1], 0x44),
+                         _mm512_maskz_shuffle_ps(all, s[2 * u], s[2 * u + 1], 0xEE));
+  }
+#pragma GCC unroll 16
+  for (int q = 0; q < 2; ++q) {
+    z[q] = _mm512_add_ps(_mm512_maskz_shuffle_f32x4(all, w[2 * q], w[2 * q + 1], 0x88),
+                         _mm512_maskz_shuffle_f32x4(all, w[2 * q], w[2 * q + 1], 0xDD));
+  }
+  return _mm512_add_ps(_mm512_maskz_shuffle_f32x4(all, z[0], z[1], 0x88),
+                       _mm512_maskz_shuffle_f32x4(all, z[0], z[1], 0xDD));
+}
+
+// Stores lanes [i·R, i·R + count) of `sums` (already times alpha) as C[i, 0:count] for i < M,
+// adding beta·C unless beta == 0.
+template <int M, int R>
+void store_rows(__m512 sums, int count, float* c, Index ldc, float beta) noexcept {
+  const __mmask16 mask = lane_mask(count);
+  const __m512i iota = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+#pragma GCC unroll 16
+  for (int i = 0; i < M; ++i) {
+    __m512 row = i == 0 ? sums : _mm512_permutexvar_ps(_mm512_add_epi32(iota, _mm512_set1_epi32(i * R)), sums);
+    float* out = c + i * ldc;
+    if (beta != 0.0f) row = _mm512_fmadd_ps(_mm512_set1_ps(beta), _mm512_maskz_loadu_ps(mask, out), row);
+    _mm512_mask_storeu_ps(out, mask, row);
+  }
+}
+
+// op(B) = Wᵀ (W stored n×k, rows contiguous): C[0:M, 0:rows] = alpha·A·W[0:rows]ᵀ + beta·C
+// as M·R ≤ 16 dot products along k, for R - 4 < rows ≤ R (the rows past `rows`, all in the
+// last group of 4, repeat the last row and are not stored). A is row-major (row stride lda).
+template <int M, int R>
+void dot_kernel(int k, const float* a, Index lda, const float* w, Index ldw, int rows, float* c, Index ldc,
+                float alpha, float beta) noexcept {
+  static_assert(M * R <= 16 && R % 4 == 0);
+  // Rows in groups of 4 from one pointer each (w_group + {0,1,2,3}·ldw address directly).
+  constexpr int groups = (R + 3) / 4;
+  const float* w_group[groups];
+  Index offset[4];
+  Index last_offset[4];  // the last group's, clamped to its last valid row
+#pragma GCC unroll 16
+  for (int g = 0; g < groups; ++g) w_group[g] = w + 4 * g * ldw;
+#pragma GCC unroll 16
+  for (int r = 0; r < 4; ++r) {
+    offset[r] = r * ldw;
+    last_offset[r] = std::min(r, rows - 4 * (groups - 1) - 1) * ldw;
+  }
+  __m512 acc[16];
+#pragma GCC unroll 16
+  for (int l = 0; l < 16; ++l) acc[l] = _mm512_setzero_ps();
+  for (int p = 0; p < k; p += lanes) {
+    const __mmask16 mask = lane_mask(k - p);
+    __m512 av[M];
+#pragma GCC unroll 16
+    for (int i = 0; i < M; ++i) av[i] = _mm512_maskz_loadu_ps(mask, a + i * lda + p);
+#pragma GCC unroll 16
+    for (int r = 0; r < R; ++r) {
+      const int g = r / 4;
+      const Index at = (g == groups - 1 ? last_offset[r % 4] : offset[r % 4]) + p;
+      const __m512 wv = _mm512_maskz_loadu_ps(mask, w_group[g] + at);
+#pragma GCC unroll 4
+      for (int i = 0; i < M; ++i) acc[i * R + r] = _mm512_fmadd_ps(av[i], wv, acc[i * R + r]);
+    }
+  }
+  store_rows<M, R>(_mm512_mul_ps(reduce16(acc), _mm512_set1_ps(alpha)), rows, c, ldc, beta);
+}
+
+// op(B) = B (k×n, rows contiguous): C[0:M, 0:cols] = alpha·A·B[:, 0:cols] + beta·C with
+// cols ≤ NV·16, one broadcast element of A times NV vectors of a row of B per step.
+template <int M, int NV>
+void axpy_kernel(int k, const float* a, Index lda, const float* b, Index ldb, int cols, float* c, Index ldc,
+                 float alpha, float beta) noexcept {
+  __mmask16 mask[NV];
+#pragma GCC unroll 16
+  for (int v = 0; v < NV; ++v) mask[v] = lane_mask(cols - v * lanes);
+  __m512 acc[M][NV];
+#pragma GCC unroll 16
+  for (int i = 0; i < M; ++i) {
+#pragma GCC unroll 16
+    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_setzero_ps();
+  }
+  for (int p = 0; p < k; ++p) {
+    __m512 bv[NV];
+#pragma GCC unroll 16
+    for (int v = 0; v < NV; ++v) bv[v] = _mm512_maskz_loadu_ps(mask[v], b + p * ldb + v * lanes);
+#pragma GCC unroll 16
+    for (int i = 0; i < M; ++i) {
+      const __m512 av = _mm512_set1_ps(a[i * lda + p]);
+#pragma GCC unroll 16
+      for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(av, bv[v], acc[i][v]);
+    }
+  }
+  const __m512 alpha_v = _mm512_set1_ps(alpha), beta_v = _mm512_set1_ps(beta);
+#pragma GCC unroll 16
+  for (int i = 0; i < M; ++i) {
+#pragma GCC unroll 16
+    for (int v = 0; v < NV; ++v) {
+      float* out = c + i * ldc + v * lanes;
+      __m512 result = _mm512_mul_ps(acc[i][v], alpha_v);
+      if (beta != 0.0f) result = _mm512_fmadd_ps(beta_v, _mm512_maskz_loadu_ps(mask[v], out), result);
+      _mm512_mask_storeu_ps(out, mask[v], result);
+    }
+  }
+}
+
+// M rows of C (M ≤ 4) from a row-major op(A) (row stride lda).
+template <int M>
+void few_rows(Trans tb, int n, int k, float alpha, const float* a, Index lda, const float* b, Index ldb, float beta,
+              float* c, Index ldc) noexcept {
+  if (tb == Trans::Yes) {
+    // 16 dot products per kernel call (12 for 3 rows of A): 16 rows of W for one row of A, ...
+    constexpr int R = M == 1 ? 16 : M == 2 ? 8 : 4;
+    int j = 0;
+    for (; j + R <= n; j += R) dot_kernel<M, R>(k, a, lda, b + j * ldb, ldb, R, c + j, ldc, alpha, beta);
+    const int rest = n - j;
+    const float* w = b + j * ldb;
+    // The edge in as few rows as the next multiple of 4 (a 9-row output layer: 12).
+    if (rest == 0) return;
+    if (rest <= 4) return dot_kernel<M, 4>(k, a, lda, w, ldb, rest, c + j, ldc, alpha, beta);
+    if constexpr (M == 1) {
+      if (rest <= 8) return dot_kernel<1, 8>(k, a, lda, w, ldb, rest, c + j, ldc, alpha, beta);
+      if (rest <= 12) return dot_kernel<1, 12>(k, a, lda, w, ldb, rest, c + j, ldc, alpha, beta);
+    }
+    if (rest > 4) dot_kernel<M, R>(k, a, lda, w, ldb, rest, c + j, ldc, alpha, beta);
+  } else {
+    // 128 columns per pass for one row of A (8 accumulators), 64 for more.
+    constexpr int NV = M == 1 ? 8 : 4;
+    int j = 0;
+    for (; j + NV * lanes <= n; j += NV * lanes)
+      axpy_kernel<M, NV>(k, a, lda, b + j, ldb, NV * lanes, c + j, ldc, alpha, beta);
+    const int rest = n - j;
+    if (rest == 0) return;
+    if (rest <= lanes) return axpy_kernel<M, 1>(k, a, lda, b + j, ldb, rest, c + j, ldc, alpha, beta);
+    if (rest <= 2 * lanes) return axpy_kernel<M, 2>(k, a, lda, b + j, ldb, rest, c + j, ldc, alpha, beta);
+    if (NV == 8 && rest <= 4 * lanes) return axpy_kernel<M, 4>(k, a, lda, b + j, ldb, rest, c + j, ldc, alpha, beta);
+    axpy_kernel<M, NV>(k, a, lda, b + j, ldb, rest, c + j, ldc, alpha, beta);
+  }
+}
+
+// m ≤ 4 rows; a transposed A (k×m) is first copied row-major into `scratch` (m·k floats).
+inline void gemm_few_rows(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
+                          const float* b, Index ldb, float beta, float* c, Index ldc, float* scratch) noexcept {
+  if (ta == Trans::Yes) {
+    for (int p = 0; p < k; ++p) {
+      for (int i = 0; i < m; ++i) scratch[Index(i) * k + p] = a[p * lda + i];
+    }
+    a = scratch;
+    lda = k;
+  }
+  switch (m) {
+    case 1: return few_rows<1>(tb, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    case 2: return few_rows<2>(tb, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    case 3: return few_rows<3>(tb, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    default: return few_rows<4>(tb, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  }
+}
+
+// Products with m ≤ 4 rows, or n ≤ 4 columns (as Cᵀ = op(B)ᵀ·op(A)ᵀ, computed into the
+// workspace and transposed into C: a 4-wide input layer's weight gradient then reads dy in
+// place instead of packing it). False when the workspace is too small for the copies.
+inline bool gemm_few_rows_or_columns(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a,
+                                     Index lda, const float* b, Index ldb, float beta, float* c, Index ldc) {
+  if (m <= 4) {
+    const std::size_t scratch = ta == Trans::Yes ? std::size_t(m) * k : 0;
+    if (scratch > workspace_floats) return false;
+    gemm_few_rows(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc, thread_workspace().get(scratch));
+    return true;
+  }
+  if (n > 4) return false;
+  // Cᵀ[n×m] = op(B)ᵀ·op(A)ᵀ: op(B)ᵀ is transposed (needs the copy) when B is not.
+  const std::size_t copy = tb == Trans::No ? std::size_t(n) * k : 0, result = std::size_t(n) * m;
+  if (copy + result > workspace_floats) return false;
+  float* const scratch = thread_workspace().get(copy + result);
+  float* const ct = scratch + copy;
+  gemm_few_rows(tb == Trans::No ? Trans::Yes : Trans::No, ta == Trans::No ? Trans::Yes : Trans::No, n, m, k, alpha,
+                b, ldb, a, lda, 0.0f, ct, m, scratch);
+  for (Index i = 0; i < m; ++i) {
+    float* row = c + i * ldc;
+    for (int j = 0; j < n; ++j) row[j] = (beta == 0.0f ? 0.0f : beta * row[j]) + ct[Index(j) * m + i];
+  }
+  return true;
+}
+
 inline void gemm_serial_dispatch(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a,
                                  Index lda, const float* b, Index ldb, float beta, float* c, Index ldc) {
+  if (gemm_few_rows_or_columns(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc)) return;
   // A 6×64 tile keeps 24 accumulators busy when 16 < n (few rows, as in the 9×400 weight
   // gradient of an output layer, still make 6+3-row tiles of 64 columns). A product with
   // few columns is computed as Cᵀ = op(B)ᵀ·op(A)ᵀ (its tile transposed on the way out), so

@@ -35,6 +35,7 @@ class MlpPolicy {
   ParameterArena<S>& parameters() { return arena_; }
   const ParameterArena<S>& parameters() const { return arena_; }
   Network& network() { return network_; }
+  const Network& network() const { return network_; }
 
   // Mean cross-entropy of the batch's target actions; adds its gradient to the arena's.
   S accumulate_gradients(const Batch& batch) {
