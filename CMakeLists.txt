@@ -46,7 +46,9 @@ target_compile_options(gcrl_project_options INTERFACE -Wall -Wextra -Wpedantic -
 # GCC 12 false positives inside system headers at -O3 with AVX-512: Eigen's packet ops
 # through _mm512_undefined_ps (GCC bug 105593) and std::string concatenation (GCC bug 105329).
 if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
-  target_compile_options(gcrl_project_options INTERFACE -Wno-maybe-uninitialized -Wno-restrict)
+  # Under the sanitizers the same false positive surfaces as -Wuninitialized: kept as a warning.
+  target_compile_options(gcrl_project_options INTERFACE -Wno-maybe-uninitialized -Wno-restrict
+                         -Wno-error=uninitialized)
 endif()
 if(GCRL_NATIVE)
   target_compile_options(gcrl_project_options INTERFACE -march=native)

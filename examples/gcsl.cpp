@@ -28,7 +28,7 @@ const char* const usage = R"(usage: gcsl [options]
   --out DIR            output folder                               (default runs/ENV-POLICY-SEED)
   --eval-every N       steps between evaluations                   (default 2000)
   --eval-episodes N    greedy episodes per evaluation              (default 50)
-  --collection MODE    sample | greedy, after the random phase     (default sample)
+  --collection MODE    greedy | sample, after the random phase     (default greedy)
   --threads N          threads for the matrix products             (default 1)
   --resume DIR         continue the run saved in DIR (its settings; --steps may extend it)
   --quiet              no progress bar
@@ -38,7 +38,7 @@ const char* const usage = R"(usage: gcsl [options]
 struct Options {
   std::map<std::string, std::string> values{{"env", "pointmass-empty"}, {"policy", "mlp"},     {"steps", "200000"},
                                             {"seed", "0"},               {"eval-every", "2000"}, {"eval-episodes", "50"},
-                                            {"collection", "sample"},    {"threads", "1"},       {"out", ""}};
+                                            {"collection", "greedy"},    {"threads", "1"},       {"out", ""}};
   bool quiet = false;
   std::string resume;
 };

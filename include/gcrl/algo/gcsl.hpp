@@ -36,9 +36,10 @@ struct Config {
   std::int64_t start_policy_steps = 1'000; // updates begin once more than this many steps are collected
   std::int64_t explore_steps = 10'000;     // uniform random actions before this many steps
   int updates_per_episode = 50;            // gradient steps after each episode
-  // After the random phase: sample the softmax (the report's GCSL runs) or take the argmax
-  // (the original GCSL code).
-  ActionMode collection = ActionMode::Sample;
+  // After the random phase: the argmax (the original GCSL code), or a draw from the softmax
+  // (the report's runs). With the MLP on pointmass, argmax collection measured better
+  // (docs/results.md): sampled collection leaves greedy fixed points where the no-op wins.
+  ActionMode collection = ActionMode::Greedy;
   std::int64_t eval_every = 2'000;
   int eval_episodes = 50;
   double max_gradient_norm = 0.0;          // 0: no clipping
