@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <utility>
 
 #include "gcrl/algo/gcsl_policy.hpp"
 #include "gcrl/core/categorical.hpp"
@@ -23,9 +24,11 @@ struct EvaluationResult {
   int episodes = 0;
 };
 
-// Runs `episodes` greedy episodes of `horizon` steps. The rng draws the goals and starts.
-template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy>
-EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, Rng& rng) {
+namespace detail {
+// Runs the episodes; choose(observation, goal) returns {action, entropy of its distribution}.
+template <env::DiscreteGoalEnv Env, class Choose, class BeginEpisode>
+EvaluationResult run_evaluation(Env& env, int episodes, int horizon, Rng& rng, Choose&& choose,
+                                BeginEpisode&& begin_episode) {
   EvaluationResult result;
   std::array<std::int64_t, Env::num_actions> counts{};
   std::int64_t decisions = 0;
@@ -35,11 +38,10 @@ EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, R
   for (int episode = 0; episode < episodes; ++episode) {
     const auto goal = env.sample_goal(rng);
     auto observation = env.reset(rng);
-    policy.reset_episode();
+    begin_episode();
     for (int t = 0; t < horizon; ++t) {
-      const auto& logits = policy.logits(observation, goal);
-      entropy_sum += softmax_entropy(logits);
-      const int action = argmax(logits);
+      const auto [action, entropy] = choose(observation, goal);
+      entropy_sum += entropy;
       ++counts[std::size_t(action)];
       ++decisions;
       observation = env.step(action).observation;
@@ -49,7 +51,7 @@ EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, R
     if (distance < Env::success_threshold) ++successes;
   }
   result.episodes = episodes;
-  if (episodes > 0) {
+  if (episodes > 0 && decisions > 0) {
     result.success_ratio = double(successes) / episodes;
     result.final_distance = distance_sum / episodes;
     result.action_entropy = entropy_sum / double(decisions);
@@ -57,30 +59,28 @@ EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, R
   }
   return result;
 }
+}  // namespace detail
+
+// Runs `episodes` greedy episodes of `horizon` steps. The rng draws the goals and starts.
+template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy>
+EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, Rng& rng) {
+  return detail::run_evaluation(
+      env, episodes, horizon, rng,
+      [&](const auto& observation, const auto& goal) {
+        const auto& logits = policy.logits(observation, goal);
+        return std::pair{argmax(logits), softmax_entropy(logits)};
+      },
+      [&] { policy.reset_episode(); });
+}
 
 // The same measure for a policy that acts uniformly at random: the baseline to beat.
 template <env::DiscreteGoalEnv Env>
 EvaluationResult evaluate_random(Env& env, int episodes, int horizon, Rng& rng) {
-  EvaluationResult result;
-  int successes = 0;
-  double distance_sum = 0.0;
-  for (int episode = 0; episode < episodes; ++episode) {
-    const auto goal = env.sample_goal(rng);
-    auto observation = env.reset(rng);
-    for (int t = 0; t < horizon; ++t)
-      observation = env.step(static_cast<int>(rng.below(Env::num_actions))).observation;
-    const double distance = Env::goal_distance(Env::achieved_goal(observation), goal);
-    distance_sum += distance;
-    if (distance < Env::success_threshold) ++successes;
-  }
-  result.episodes = episodes;
-  if (episodes > 0) {
-    result.success_ratio = double(successes) / episodes;
-    result.final_distance = distance_sum / episodes;
-    result.action_entropy = std::log(double(Env::num_actions));
-    result.top_action_share = 1.0 / Env::num_actions;
-  }
-  return result;
+  const double uniform_entropy = std::log(double(Env::num_actions));
+  return detail::run_evaluation(
+      env, episodes, horizon, rng,
+      [&](const auto&, const auto&) { return std::pair{static_cast<int>(rng.below(Env::num_actions)), uniform_entropy}; },
+      [] {});
 }
 
 }  // namespace gcrl::algo
