@@ -12,6 +12,7 @@
 
 #include "gcrl/core/error.hpp"
 #include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/nn/thread_pool.hpp"
 
 namespace gcrl::nn {
 
@@ -53,26 +54,45 @@ class AdamOptimizer {
     const auto decay_factor = S(1.0 - lr * config_.weight_decay);
     // Chunks small enough for L1, so Eigen's vectorised expressions (std::sqrt in a plain
     // loop does not vectorise under errno semantics) cost one pass over memory, not four.
+    // With gemm's thread pool the chunks are split into contiguous ranges, one per thread;
+    // each element's update is the same whichever thread computes it.
     using Chunk = Eigen::Map<Eigen::Array<S, Eigen::Dynamic, 1>>;
     constexpr std::size_t chunk_size = 1024;
-    for (std::size_t begin = 0; begin < values.size(); begin += chunk_size) {
-      const auto n = static_cast<Eigen::Index>(std::min(chunk_size, values.size() - begin));
-      Chunk p(values.data() + begin, n), g(grads.data() + begin, n);
-      Chunk m(first_moment_.data() + begin, n), v(second_moment_.data() + begin, n);
-      if constexpr (Decay == WeightDecay::Coupled) {
-        if (wd != S(0)) {
-          m = b1 * m + (S(1) - b1) * (g + wd * p);
-          v = b2 * v + (S(1) - b2) * (g + wd * p).square();
+    const std::size_t size = values.size();
+    const std::size_t chunks = (size + chunk_size - 1) / chunk_size;
+    S* const pv = values.data();
+    const S* const gv = grads.data();
+    S* const mv = first_moment_.data();
+    S* const vv = second_moment_.data();
+    auto update = [&](int part, int parts) noexcept {
+      const std::size_t first = chunks * std::size_t(part) / std::size_t(parts) * chunk_size;
+      const std::size_t last = std::min(size, chunks * std::size_t(part + 1) / std::size_t(parts) * chunk_size);
+      for (std::size_t begin = first; begin < last; begin += chunk_size) {
+        const auto n = static_cast<Eigen::Index>(std::min(chunk_size, last - begin));
+        Chunk p(pv + begin, n), m(mv + begin, n), v(vv + begin, n);
+        Eigen::Map<const Eigen::Array<S, Eigen::Dynamic, 1>> g(gv + begin, n);
+        if constexpr (Decay == WeightDecay::Coupled) {
+          if (wd != S(0)) {
+            m = b1 * m + (S(1) - b1) * (g + wd * p);
+            v = b2 * v + (S(1) - b2) * (g + wd * p).square();
+          } else {
+            m = b1 * m + (S(1) - b1) * g;
+            v = b2 * v + (S(1) - b2) * g.square();
+          }
         } else {
+          p *= decay_factor;
           m = b1 * m + (S(1) - b1) * g;
           v = b2 * v + (S(1) - b2) * g.square();
         }
-      } else {
-        p *= decay_factor;
-        m = b1 * m + (S(1) - b1) * g;
-        v = b2 * v + (S(1) - b2) * g.square();
+        p -= step_size * m / (v.sqrt() / sqrt_bias2 + eps);
       }
-      p -= step_size * m / (v.sqrt() / sqrt_bias2 + eps);
+    };
+    auto& pool = detail::ThreadPool::instance();
+    const int parts = int(std::min<std::size_t>(std::size_t(pool.size()), chunks >= 16 ? chunks / 8 : 1));
+    if (parts > 1) {
+      pool.parallel_for(parts, update);
+    } else {
+      update(0, 1);
     }
   }
 

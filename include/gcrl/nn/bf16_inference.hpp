@@ -6,7 +6,7 @@
 // bf16 halves that. Each weight and each layer input is rounded to bf16 (8-bit mantissa,
 // round to nearest even); products are summed in fp32 (AVX512_BF16 `vdpbf16ps`), biases
 // stay fp32. The logits then differ from fp32 by roughly 2⁻⁸ of their scale; a greedy
-// action can flip where two logits are that close (tests/nn/test_gemm.cpp bounds both).
+// action can flip where two logits are that close (tests/nn/test_layers.cpp bounds both).
 //
 // The copy is a snapshot: call sync() after the weights change (after each training step,
 // or at least before acting), else it acts with stale weights. sync() allocates nothing.

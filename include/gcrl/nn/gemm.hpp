@@ -700,9 +700,11 @@ struct ParallelProduct {
   }
 };
 
-// Below this many flops (~3 µs on one core) the hand-off to a worker does not pay; the
-// 0.8–2 MFLOP products of a narrow layer measured 1.3–1.7× faster on two threads.
-constexpr double parallel_min_flops = 5.0e5;
+// Below this many flops (~50 µs on one core) the split does not pay inside a training
+// step: the 0.8–2 MFLOP products of a narrow layer ran 1.3–1.7× faster on two threads when
+// repeated alone, but 1.1–3× slower between the big products of an MLP step, where their
+// operands were last written on the other core and each cache line crossed between cores.
+constexpr double parallel_min_flops = 8.0e6;
 
 inline void gemm(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
                  const float* b, Index ldb, float beta, float* c, Index ldc) {

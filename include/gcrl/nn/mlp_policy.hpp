@@ -49,14 +49,6 @@ class MlpPolicy {
     return loss;
   }
 
-  // B × NumActions logits for a batch (evaluation only: no gradients kept).
-  const Rows<S, NumActions>& logits(const Batch& batch) {
-    train_input_.resize(batch.size(), input_dim);
-    train_input_.template leftCols<ObsDim>() = batch.observations;
-    train_input_.template rightCols<GoalDim>() = batch.goals;
-    return network_.forward(train_input_, train_workspace_);
-  }
-
   void reset_episode() {}
 
   // Batch-1 logits of one (observation, goal); no allocation after the first call.

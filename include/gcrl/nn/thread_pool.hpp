@@ -99,6 +99,17 @@ class ThreadPool {
     return true;
   }
 
+  // Runs f(part, parts) for every part in [0, parts) on the pool (or on the caller alone
+  // when the pool is busy or has no workers); f must not throw. No allocation: f is passed
+  // by address, not wrapped.
+  template <class F>
+  void parallel_for(int parts, F& f) noexcept {
+    constexpr Task task = [](void* context, int part, int count) noexcept { (*static_cast<F*>(context))(part, count); };
+    if (!try_run(task, &f, parts)) {
+      for (int part = 0; part < parts; ++part) f(part, parts);
+    }
+  }
+
  private:
   ThreadPool() = default;
 
