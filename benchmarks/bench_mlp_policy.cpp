@@ -59,35 +59,25 @@ void train_step(benchmark::State& state) {
   gcrl::nn::set_num_threads(1);
 }
 
-template <int Obs, int Goal, int Actions, int... Hidden>
+// Batch-1 logits of a fresh input each call, from the policy itself or (Bf16) from its
+// opt-in bf16 copy (gcrl/nn/bf16_inference.hpp).
+template <bool Bf16, int Obs, int Goal, int Actions, int... Hidden>
 void infer_batch1(benchmark::State& state) {
   using Policy = gcrl::nn::MlpPolicy<float, Obs, Goal, Actions, Hidden...>;
   gcrl::Rng rng(0);
   Policy policy(rng);
-  gcrl::Vec<double, Obs> observation;
-  gcrl::Vec<double, Goal> goal;
-  for (int i = 0; i < Obs; ++i) observation[i] = rng.normal();
-  for (int i = 0; i < Goal; ++i) goal[i] = rng.normal();
-  for (auto _ : state) {
-    observation[0] += 1e-6;  // a new input every call
-    benchmark::DoNotOptimize(policy.logits(observation, goal).data());
-  }
-}
-
-// The same through the opt-in bf16 copy of the weights (gcrl/nn/bf16_inference.hpp).
-template <int Obs, int Goal, int Actions, int... Hidden>
-void infer_batch1_bf16(benchmark::State& state) {
-  using Policy = gcrl::nn::MlpPolicy<float, Obs, Goal, Actions, Hidden...>;
-  gcrl::Rng rng(0);
-  Policy policy(rng);
-  gcrl::nn::Bf16Actor<Policy> actor(policy);
+  gcrl::nn::Bf16Actor<Policy> bf16_actor(policy);
   gcrl::Vec<double, Obs> observation;
   gcrl::Vec<double, Goal> goal;
   for (int i = 0; i < Obs; ++i) observation[i] = rng.normal();
   for (int i = 0; i < Goal; ++i) goal[i] = rng.normal();
   for (auto _ : state) {
     observation[0] += 1e-6;
-    benchmark::DoNotOptimize(actor.logits(observation, goal).data());
+    if constexpr (Bf16) {
+      benchmark::DoNotOptimize(bf16_actor.logits(observation, goal).data());
+    } else {
+      benchmark::DoNotOptimize(policy.logits(observation, goal).data());
+    }
   }
 }
 
@@ -98,11 +88,11 @@ BENCHMARK(train_step<8, 8, 4, 400, 400>)->Name("a_gcsl_mlp_train/obs8+goal8-400x
 BENCHMARK(train_step<2, 2, 9, 400, 300>)->Name("a_gcsl_mlp_train/pointmass-400-300-9")->Arg(1)->Arg(2)->UseRealTime();
 BENCHMARK(train_step<8, 5, 4, 400, 300>)->Name("a_gcsl_mlp_train/lunar-400-300-4")->Arg(1)->Arg(2)->UseRealTime();
 // Workload f: batch-1 latency.
-BENCHMARK(infer_batch1<4, 4, 9, 400, 400>)->Name("f_infer_b1/mlp-obs4+goal4-9");
-BENCHMARK(infer_batch1<8, 8, 9, 400, 400>)->Name("f_infer_b1/mlp-obs8+goal8-9");
-BENCHMARK(infer_batch1<2, 2, 9, 400, 300>)->Name("f_infer_b1/pointmass-400-300-9");
-BENCHMARK(infer_batch1_bf16<4, 4, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs4+goal4-9");
-BENCHMARK(infer_batch1_bf16<8, 8, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs8+goal8-9");
-BENCHMARK(infer_batch1_bf16<2, 2, 9, 400, 300>)->Name("f_infer_b1_bf16/pointmass-400-300-9");
+BENCHMARK(infer_batch1<false, 4, 4, 9, 400, 400>)->Name("f_infer_b1/mlp-obs4+goal4-9");
+BENCHMARK(infer_batch1<false, 8, 8, 9, 400, 400>)->Name("f_infer_b1/mlp-obs8+goal8-9");
+BENCHMARK(infer_batch1<false, 2, 2, 9, 400, 300>)->Name("f_infer_b1/pointmass-400-300-9");
+BENCHMARK(infer_batch1<true, 4, 4, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs4+goal4-9");
+BENCHMARK(infer_batch1<true, 8, 8, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs8+goal8-9");
+BENCHMARK(infer_batch1<true, 2, 2, 9, 400, 300>)->Name("f_infer_b1_bf16/pointmass-400-300-9");
 
 }  // namespace

@@ -205,8 +205,8 @@ TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up 
     // New weights reach the copy only through sync().
     policy.network().template layer<Policy::Network::num_layers - 1>().bias[3] += 1000.0f;
     randomize();
-    int stale = 0;
-    actor.logits(observation, goal).maxCoeff(&stale);
+    const float stale_logit = actor.logits(observation, goal)[3];
+    CHECK(policy.logits(observation, goal)[3] - stale_logit > 900.0f);  // the copy has not seen it yet
     actor.sync(policy);
     int fresh = 0;
     actor.logits(observation, goal).maxCoeff(&fresh);

@@ -87,10 +87,10 @@ class AdamOptimizer {
         p -= step_size * m / (v.sqrt() / sqrt_bias2 + eps);
       }
     };
-    auto& pool = detail::ThreadPool::instance();
-    const int parts = int(std::min<std::size_t>(std::size_t(pool.size()), chunks >= 16 ? chunks / 8 : 1));
+    // A part of fewer than 8 chunks is not worth the hand-off.
+    const int parts = int(std::min<std::size_t>(std::size_t(pool_threads()), std::max<std::size_t>(1, chunks / 8)));
     if (parts > 1) {
-      pool.parallel_for(parts, update);
+      parallel_for(parts, update);
     } else {
       update(0, 1);
     }

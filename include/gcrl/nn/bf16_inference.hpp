@@ -21,9 +21,12 @@
 #include <new>
 #include <utility>
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 #include "gcrl/core/categorical.hpp"
 #include "gcrl/nn/activations.hpp"
-#include "gcrl/nn/gemm.hpp"
 #include "gcrl/nn/mlp.hpp"
 
 namespace gcrl::nn {
@@ -172,7 +175,7 @@ class Bf16Mlp<Mlp<float, ReLU, Widths...>> {
       for (int s = 0; s < S; ++s) y = _mm512_add_ps(y, acc[s][b]);
       if constexpr (Relu) {
         // The padding rows have zero weights and bias: their outputs are zero too.
-        y = _mm512_maskz_max_ps(0xFFFF, y, _mm512_setzero_ps());  // (maskz: see transpose16)
+        y = _mm512_maskz_max_ps(0xFFFF, y, _mm512_setzero_ps());  // (maskz: GCC 12 warns on the unmasked form, see gemm.hpp)
         _mm256_store_si256(reinterpret_cast<__m256i*>(y_next + 16 * b), (__m256i)_mm512_cvtneps_pbh(y));
       } else {
         _mm512_store_ps(y_out + 16 * b, y);

@@ -176,3 +176,18 @@ class ThreadPool {
 };
 
 }  // namespace gcrl::nn::detail
+
+namespace gcrl::nn {
+
+// Runs f(part, parts) for part in [0, parts) on the library's thread pool (the one gemm
+// uses; set_num_threads sizes it), or all on the caller when the pool is busy. f must not
+// throw; nothing is allocated.
+template <class F>
+void parallel_for(int parts, F& f) noexcept {
+  detail::ThreadPool::instance().parallel_for(parts, f);
+}
+
+// Threads in the pool, the caller included.
+inline int pool_threads() noexcept { return detail::ThreadPool::instance().size(); }
+
+}  // namespace gcrl::nn
