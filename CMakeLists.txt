@@ -17,6 +17,7 @@ include(CMakePackageConfigHelpers)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(mujoco REQUIRED)
+find_package(box2d REQUIRED)
 find_package(Threads REQUIRED)
 
 # ---- the library: one INTERFACE target ---------------------------------------------
@@ -26,7 +27,7 @@ target_include_directories(gcrl INTERFACE
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_compile_features(gcrl INTERFACE cxx_std_20)
-target_link_libraries(gcrl INTERFACE Eigen3::Eigen mujoco::mujoco Threads::Threads)
+target_link_libraries(gcrl INTERFACE Eigen3::Eigen mujoco::mujoco box2d::box2d Threads::Threads)
 
 install(DIRECTORY include/gcrl DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 install(TARGETS gcrl EXPORT gcrlTargets)

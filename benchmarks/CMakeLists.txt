@@ -7,4 +7,6 @@ endfunction()
 
 gcrl_benchmark(bench_gemm bench_gemm.cpp)
 gcrl_benchmark(bench_env bench_env.cpp)
+gcrl_benchmark(bench_env_manipulation bench_env_manipulation.cpp)
+gcrl_benchmark(bench_env_lunar bench_env_lunar.cpp)
 gcrl_benchmark(bench_mlp_policy bench_mlp_policy.cpp)

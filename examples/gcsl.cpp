@@ -21,7 +21,8 @@
 namespace {
 
 const char* const usage = R"(usage: gcsl [options]
-  --env NAME           pointmass-empty | pointmass-rooms           (default pointmass-empty)
+  --env NAME           pointmass-empty | pointmass-rooms | lunar | pusher | door
+                                                                   (default pointmass-empty)
   --policy NAME        mlp                                         (default mlp)
   --steps N            environment steps                           (default 200000)
   --seed S             random seed                                 (default 0)
@@ -190,6 +191,9 @@ int dispatch_env(const Options& options) {
   const std::string& env = options.values.at("env");
   if (env == "pointmass-empty") return dispatch_policy<Discretized<PointMass<Layout::Empty>>>(options);
   if (env == "pointmass-rooms") return dispatch_policy<Discretized<PointMass<Layout::Rooms>>>(options);
+  if (env == "lunar") return dispatch_policy<gcrl::env::LunarGoal>(options);
+  if (env == "pusher") return dispatch_policy<Discretized<gcrl::env::Pusher>>(options);
+  if (env == "door") return dispatch_policy<Discretized<gcrl::env::Door>>(options);
   fail("unknown environment '" + env + "'");
 }
 

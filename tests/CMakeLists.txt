@@ -11,7 +11,8 @@ gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_check
                  nn/test_golden_pytorch.cpp)
 target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_core core/test_core.cpp)
-gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp)
+gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp
+                 env/test_lunar_lander.cpp env/test_pusher.cpp env/test_door.cpp)
 gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp)
 
 # Its own binary: EIGEN_RUNTIME_NO_MALLOC and a counting operator new must cover every TU in it.

@@ -16,8 +16,11 @@
 #include "gcrl/nn/mlp_policy.hpp"
 
 #include "gcrl/env/discretized.hpp"
+#include "gcrl/env/door.hpp"
 #include "gcrl/env/goal_env.hpp"
+#include "gcrl/env/lunar_goal.hpp"
 #include "gcrl/env/point_mass.hpp"
+#include "gcrl/env/pusher.hpp"
 
 #include "gcrl/algo/checkpoint_writer.hpp"
 #include "gcrl/algo/curve_writer.hpp"

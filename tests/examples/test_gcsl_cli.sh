@@ -26,6 +26,13 @@ expect_refusal "--steps needs an integer" --steps -5 --out "$work/x"
 expect_refusal "needs a value" --seed
 expect_refusal "cannot resume" --resume "$work/nothing-here"
 
+# Every environment of the help text runs end to end (a short run: random phase, first updates).
+for env in pointmass-empty pointmass-rooms lunar pusher door; do
+  "$gcsl" --env "$env" --steps 1200 --eval-every 600 --eval-episodes 2 --quiet --out "$work/$env" > /dev/null 2>&1 ||
+    fail "gcsl --env $env did not run"
+  grep -q "\"env\": \"$env\"" "$work/$env/summary.json" || fail "--env $env: summary.json names another env"
+done
+
 args=(--env pointmass-empty --policy mlp --steps 6000 --seed 3 --eval-every 1000 --eval-episodes 5 --quiet)
 "$gcsl" "${args[@]}" --out "$work/whole" > /dev/null 2>&1
 

@@ -1,6 +1,9 @@
 // Evaluation of a goal-conditioned policy: N episodes toward sampled goals, actions chosen
 // greedily; success when the final state's goal distance is below the environment's
-// threshold (GCSL's "Eval success ratio" and "Eval avg final dist"). It also measures
+// threshold (GCSL's "Eval success ratio" and "Eval avg final dist"). As in the reference, an
+// episode of H steps is the states s_0 .. s_{H-1} (what the buffer stores), so the final state
+// is s_{H-1}, reached after H - 1 actions; the action at s_{H-1} would change nothing measured
+// and is not taken. It also measures
 // how varied the policy's behaviour is, which exposes a collapse to one constant action.
 #pragma once
 
@@ -39,7 +42,7 @@ EvaluationResult run_evaluation(Env& env, int episodes, int horizon, Rng& rng, C
     const auto goal = env.sample_goal(rng);
     auto observation = env.reset(rng);
     begin_episode();
-    for (int t = 0; t < horizon; ++t) {
+    for (int t = 0; t + 1 < horizon; ++t) {
       const auto [action, entropy] = choose(observation, goal);
       entropy_sum += entropy;
       ++counts[std::size_t(action)];
@@ -61,7 +64,7 @@ EvaluationResult run_evaluation(Env& env, int episodes, int horizon, Rng& rng, C
 }
 }  // namespace detail
 
-// Runs `episodes` greedy episodes of `horizon` steps. The rng draws the goals and starts.
+// Runs `episodes` greedy episodes of `horizon` states. The rng draws the goals and starts.
 template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy>
 EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, Rng& rng) {
   return detail::run_evaluation(
