@@ -8,7 +8,7 @@ function(gcrl_test_binary name)
 endfunction()
 
 gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_checkpoint.cpp nn/test_gemm.cpp
-                 nn/test_golden_pytorch.cpp)
+                 nn/test_golden_pytorch.cpp nn/test_vicreg.cpp nn/test_fusion.cpp nn/test_lr_schedule.cpp)
 target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_core core/test_core.cpp)
 gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp
