@@ -12,8 +12,10 @@ gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_check
 target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_core core/test_core.cpp)
 gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp
-                 env/test_lunar_lander.cpp env/test_pusher.cpp env/test_door.cpp)
-gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp)
+                 env/test_lunar_lander.cpp env/test_pusher.cpp env/test_door.cpp
+                 env/test_grid_world.cpp)
+gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp
+                 algo/test_ppo.cpp algo/test_intrinsic.cpp)
 
 # Its own binary: EIGEN_RUNTIME_NO_MALLOC and a counting operator new must cover every TU in it.
 add_executable(test_no_allocation nn/test_no_allocation.cpp)
@@ -22,4 +24,6 @@ add_test(NAME test_no_allocation COMMAND test_no_allocation)
 
 if(GCRL_BUILD_EXAMPLES)
   add_test(NAME test_gcsl_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_gcsl_cli.sh $<TARGET_FILE:gcsl>)
+  add_test(NAME test_intrinsic_cli
+           COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_intrinsic_cli.sh $<TARGET_FILE:intrinsic>)
 endif()

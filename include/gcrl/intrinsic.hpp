@@ -1,0 +1,184 @@
+// Umbrella for the intrinsic-reward arc (SPEC.md Arc 3): the gridworld, PPO with its
+// actor-critics, the state encoder, the goal-conditioned dynamics model, and the glue that
+// trains the two models from observation data and turns the dynamics model into eq. 32's reward.
+//
+// Data: trajectories of observations (x, y, goal x, goal y) without actions, collected by a
+// documented behaviour policy, ShortestPathBehaviour: with probability 1 − ε it moves along
+// the shortest path, vertical first (y toward the goal's y, then x toward the goal's x; the
+// order of the reference notebook's state predictor), otherwise it takes a uniform random
+// action. (The report collected 250k pairs with a trained PPO agent instead.) The dynamics
+// model learns the next cell from (x, y, gx, gy) / N.
+#pragma once
+
+#include <algorithm>
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include "gcrl/algo/episode_curve_writer.hpp"
+#include "gcrl/algo/intrinsic_reward.hpp"
+#include "gcrl/algo/ppo.hpp"
+#include "gcrl/algo/progress_bar.hpp"
+#include "gcrl/core/random.hpp"
+#include "gcrl/env/grid_world.hpp"
+#include "gcrl/nn/actor_critic.hpp"
+#include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/cell_encoder.hpp"
+#include "gcrl/nn/checkpoint.hpp"
+#include "gcrl/nn/goal_dynamics_model.hpp"
+
+namespace gcrl::intrinsic {
+
+template <int N>
+using GridDynamicsModel = nn::GoalDynamicsModel<float, 4, 2, N>;
+template <int N>
+using GridEncoder = nn::CellEncoder<float, N * N, 64>;
+
+// Shortest path, vertical first, with ε-uniform noise.
+template <int N>
+struct ShortestPathBehaviour {
+  double epsilon = 0.2;
+
+  static int shortest_path_action(const typename env::GridWorld<N>::Observation& observation) {
+    const auto agent = env::GridWorld<N>::agent_cell(observation);
+    const auto goal = env::GridWorld<N>::goal_cell(observation);
+    if (agent.y != goal.y) return agent.y > goal.y ? 0 : 1;
+    return agent.x > goal.x ? 2 : 3;
+  }
+  int operator()(const typename env::GridWorld<N>::Observation& observation, Rng& rng) const {
+    if (rng.uniform() < epsilon) return static_cast<int>(rng.below(4));
+    return shortest_path_action(observation);
+  }
+};
+
+// (observation, next cell) pairs: the observation holds z_t (the cell) and g; no actions are kept.
+template <int N>
+struct TransitionData {
+  std::vector<typename env::GridWorld<N>::Observation> observations;
+  std::vector<typename env::GridWorld<N>::Cell> next_cells;
+  std::size_t size() const { return observations.size(); }
+};
+
+template <int N, class Behaviour>
+TransitionData<N> collect_transitions(std::size_t count, const Behaviour& behaviour, Rng& rng) {
+  TransitionData<N> data;
+  data.observations.reserve(count);
+  data.next_cells.reserve(count);
+  env::GridWorld<N> grid;
+  auto observation = grid.reset(rng);
+  while (data.size() < count) {
+    const auto result = grid.step(behaviour(observation, rng));
+    data.observations.push_back(observation);
+    data.next_cells.push_back(grid.agent());
+    observation = (result.terminated || result.truncated) ? grid.reset(rng) : result.observation;
+  }
+  return data;
+}
+
+// The reference: Adam 1e-3, batch 32, 10 epochs over 250k pairs (78k steps). Here Adam starts
+// at 5e-3 and is annealed linearly to 0, which reaches a stable accuracy in fewer steps.
+struct FitConfig {
+  int epochs = 10;
+  int batch_size = 32;
+  double learning_rate = 5e-3;
+};
+
+// Supervised training of the dynamics model on (x, y, gx, gy) → (next x, next y). Returns the
+// mean loss of the last epoch.
+template <int N>
+double fit_dynamics_model(GridDynamicsModel<N>& model, const TransitionData<N>& data, const FitConfig& config,
+                          Rng& rng) {
+  nn::Adam<float> optimizer(model.parameters(), nn::AdamConfig{config.learning_rate, 0.9, 0.999, 1e-8, 0.0});
+  std::vector<std::size_t> order(data.size());
+  for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
+  const auto batch = static_cast<std::size_t>(config.batch_size);
+  Rows<float, 4> inputs(config.batch_size, 4);
+  std::vector<int> targets(batch * 2);
+  double epoch_loss = 0.0;
+  const auto total_steps = std::int64_t(config.epochs) * std::int64_t(order.size() / batch);
+  std::int64_t step = 0;
+  for (int epoch = 0; epoch < config.epochs; ++epoch) {
+    for (std::size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng.below(i)]);
+    double total = 0.0;
+    std::size_t batches = 0;
+    for (std::size_t start = 0; start + batch <= order.size(); start += batch) {
+      for (std::size_t k = 0; k < batch; ++k) {
+        const std::size_t i = order[start + k];
+        inputs.row(Eigen::Index(k)) = data.observations[i].transpose().template cast<float>();
+        targets[2 * k] = data.next_cells[i].x;
+        targets[2 * k + 1] = data.next_cells[i].y;
+      }
+      // Linearly annealed to 0 over the run: the last epochs settle instead of jittering.
+      optimizer.set_learning_rate(config.learning_rate * (1.0 - double(step++) / double(total_steps)));
+      model.parameters().zero_grad();
+      total += model.accumulate_gradients(inputs, targets);
+      optimizer.step(model.parameters());
+      ++batches;
+    }
+    epoch_loss = batches > 0 ? total / double(batches) : 0.0;
+  }
+  return epoch_loss;
+}
+
+// Share of pairs whose next cell (both coordinates) the model predicts exactly.
+template <int N>
+double next_cell_accuracy(const GridDynamicsModel<N>& model, const TransitionData<N>& data) {
+  std::size_t correct = 0;
+  for (std::size_t i = 0; i < data.size(); ++i) {
+    const auto predicted = model.predict(data.observations[i]);
+    if (predicted[0] == data.next_cells[i].x && predicted[1] == data.next_cells[i].y) ++correct;
+  }
+  return data.size() > 0 ? double(correct) / double(data.size()) : 0.0;
+}
+
+// Self-supervised training of the encoder on uniformly drawn cells (Adam 1e-3, batch 32,
+// 300 steps in the reference). Returns the last batch's loss.
+template <int N>
+double fit_encoder(GridEncoder<N>& encoder, int steps, int batch_size, double learning_rate, Rng& rng) {
+  nn::Adam<float> optimizer(encoder.parameters(), nn::AdamConfig{learning_rate, 0.9, 0.999, 1e-8, 0.0});
+  Rows<float, N * N> boards(batch_size, N * N);
+  std::vector<int> cells(static_cast<std::size_t>(batch_size));
+  double loss = 0.0;
+  for (int step = 0; step < steps; ++step) {
+    boards.setZero();
+    for (int k = 0; k < batch_size; ++k) {
+      cells[std::size_t(k)] = static_cast<int>(rng.below(N * N));
+      boards(k, cells[std::size_t(k)]) = 1.0f;
+    }
+    encoder.parameters().zero_grad();
+    loss = encoder.accumulate_gradients(boards, cells);
+    optimizer.step(encoder.parameters());
+  }
+  return loss;
+}
+
+template <int N>
+double encoder_accuracy(const GridEncoder<N>& encoder) {
+  int correct = 0;
+  for (int cell = 0; cell < N * N; ++cell) {
+    Vec<double, N * N> board = Vec<double, N * N>::Zero();
+    board[cell] = 1.0;
+    if (encoder.classify(board) == cell) ++correct;
+  }
+  return double(correct) / (N * N);
+}
+
+// The dynamics model as eq. 32's predictor on the gridworld: ẑ_{t+1} is the predicted next
+// cell (x, y), z the cell of an observation, as the reference computes the reward.
+template <int N>
+struct GridNextCellPredictor {
+  const GridDynamicsModel<N>* model = nullptr;
+
+  Vec<double, 2> predict_next(const typename env::GridWorld<N>::Observation& observation) const {
+    const auto cell = model->predict(observation);
+    return Vec<double, 2>(double(cell[0]), double(cell[1]));
+  }
+  static Vec<double, 2> latent(const typename env::GridWorld<N>::Observation& observation) {
+    return observation.template head<2>();
+  }
+};
+
+template <int N>
+using IntrinsicGridWorld = algo::IntrinsicReward<env::GridWorld<N>, GridNextCellPredictor<N>>;
+
+}  // namespace gcrl::intrinsic

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The intrinsic program as a user meets it: bad input is refused with the usage and a non-zero
+# exit; both methods run end to end and write curve.csv (with its header), summary.json and
+# the checkpoints; the same seed gives the same curve.
+set -euo pipefail
+intrinsic=$1
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+fail() { echo "FAIL: $*" >&2; exit 1; }
+
+expect_refusal() {  # expected-text, arguments...
+  local text=$1; shift
+  set +e
+  "$intrinsic" "$@" > "$work/out.txt" 2>&1
+  local rc=$?
+  set -e
+  [[ $rc -ne 0 ]] || fail "intrinsic $* exited 0"
+  grep -q -- "$text" "$work/out.txt" || fail "intrinsic $* did not say '$text': $(cat "$work/out.txt")"
+}
+expect_refusal "unknown option '--bogus'" --bogus 1
+expect_refusal "usage: intrinsic" --bogus 1
+expect_refusal "unknown environment 'moon'" --env moon --out "$work/x"
+expect_refusal "--method must be ppo or intrinsic-ppo" --method sac --out "$work/x"
+expect_refusal "--steps needs an integer" --steps ten --out "$work/x"
+expect_refusal "--steps needs an integer" --steps 100 --out "$work/x"
+expect_refusal "needs a value" --seed
+expect_refusal "--value-clip must be on or off" --value-clip maybe --out "$work/x"
+expect_refusal "--behaviour must be" --behaviour oracle --out "$work/x"
+
+for method in ppo intrinsic-ppo; do
+  "$intrinsic" --method "$method" --steps 2048 --seed 1 --dynamics-data 2000 --dynamics-epochs 1 --behaviour-steps 1024 --quiet \
+    --out "$work/$method" > /dev/null 2>&1 || fail "--method $method did not run"
+  head -1 "$work/$method/curve.csv" | grep -qx "step,success_ratio,episode_return,wall_seconds" ||
+    fail "$method: curve.csv header"
+  [[ $(wc -l < "$work/$method/curve.csv") -eq 5 ]] || fail "$method: expected 4 rows (2048 / 512)"
+  grep -q "\"method\": \"$method\"" "$work/$method/summary.json" || fail "$method: summary.json"
+  [[ -s "$work/$method/policy.safetensors" ]] || fail "$method: no policy checkpoint"
+done
+[[ -s "$work/intrinsic-ppo/dynamics.safetensors" && -s "$work/intrinsic-ppo/encoder.safetensors" ]] ||
+  fail "intrinsic-ppo: no model checkpoints"
+
+"$intrinsic" --method ppo --steps 2048 --seed 1 --quiet --out "$work/again" > /dev/null 2>&1
+cmp -s <(cut -d, -f1-3 "$work/ppo/curve.csv") <(cut -d, -f1-3 "$work/again/curve.csv") ||
+  fail "the same seed gave a different curve"
+echo "intrinsic CLI: all checks passed"
