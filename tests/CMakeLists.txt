@@ -8,7 +8,9 @@ function(gcrl_test_binary name)
 endfunction()
 
 gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_checkpoint.cpp nn/test_gemm.cpp
-                 nn/test_golden_pytorch.cpp nn/test_vicreg.cpp nn/test_fusion.cpp nn/test_lr_schedule.cpp)
+                 nn/test_golden_pytorch.cpp nn/test_vicreg.cpp nn/test_fusion.cpp nn/test_lr_schedule.cpp
+                 nn/test_attention.cpp nn/test_transformer_layers.cpp nn/test_transformer_blocks.cpp
+                 nn/test_gated_fusion.cpp)
 target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_core core/test_core.cpp)
 gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp
@@ -21,6 +23,12 @@ gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.c
 add_executable(test_no_allocation nn/test_no_allocation.cpp)
 target_link_libraries(test_no_allocation PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
 add_test(NAME test_no_allocation COMMAND test_no_allocation)
+add_executable(test_no_allocation_fusion nn/test_no_allocation_fusion.cpp)
+target_link_libraries(test_no_allocation_fusion PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
+add_test(NAME test_no_allocation_fusion COMMAND test_no_allocation_fusion)
+add_executable(test_no_allocation_blocks nn/test_no_allocation_blocks.cpp)
+target_link_libraries(test_no_allocation_blocks PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
+add_test(NAME test_no_allocation_blocks COMMAND test_no_allocation_blocks)
 
 if(GCRL_BUILD_EXAMPLES)
   add_test(NAME test_gcsl_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_gcsl_cli.sh $<TARGET_FILE:gcsl>)

@@ -1,0 +1,395 @@
+// The tile-level pieces of the attention kernels (attention_kernels.hpp): the small matrix
+// products of one (sequence, head) item, a transpose, the masked row max and exp of the
+// softmax, and the counter-based dropout bits.
+//
+// Why its own products rather than nn::gemm: an item's products are small (60 × 60 × 32 for
+// the report's shapes) and each operand is used by several of them, so gemm's per-call
+// packing of B (a transpose, for QKᵀ) costs as much as the arithmetic. Here Kᵀ (and Vᵀ for
+// the backward) is transposed once per item, every other operand is read in place — a
+// transposed A through its strides, B row-major with masked loads at the edge — and a
+// register-blocked FMA micro-kernel (R rows × up to 4 vectors of 16 columns) computes each
+// tile of C. Double, and builds without AVX-512, use nn::gemm.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <type_traits>
+#include <utility>
+
+#include <Eigen/Core>
+
+#include "gcrl/nn/gemm.hpp"
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
+namespace gcrl::nn::attention::detail {
+
+using Index = std::ptrdiff_t;
+
+// Scratch regions start on cache lines (64 bytes), so threads never share one.
+template <class S>
+constexpr std::size_t pad(std::size_t n) {
+  constexpr std::size_t line = 64 / sizeof(S);
+  return (n + line - 1) / line * line;
+}
+
+// ---- products ----------------------------------------------------------------------------
+
+#if defined(__AVX512F__)
+namespace avx512 {
+
+using gcrl::nn::detail::avx512::lane_mask;
+
+// C[R × (NV·16)] = alpha · A·B + beta·C (beta == 0: C is not read) over k steps, where
+// A(r, p) = a[r·rs + p·cs] (row-major A: rs = lda, cs = 1; Aᵀ of a row-major matrix: rs = 1,
+// cs = lda) and B is row-major (row stride ldb). The last of the NV column vectors is
+// loaded and stored under `last`.
+template <int R, int NV>
+void tile(int k, const float* a, Index rs, Index cs, const float* b, Index ldb, __mmask16 last, float alpha,
+          float beta, float* c, Index ldc) noexcept {
+  __m512 acc[R][NV];
+#pragma GCC unroll 16
+  for (int r = 0; r < R; ++r) {
+#pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_setzero_ps();
+  }
+  for (int p = 0; p < k; ++p) {
+    __m512 bv[NV];
+#pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v)
+      bv[v] = v == NV - 1 ? _mm512_maskz_loadu_ps(last, b + v * 16) : _mm512_loadu_ps(b + v * 16);
+    const float* column = a + p * cs;
+#pragma GCC unroll 16
+    for (int r = 0; r < R; ++r) {
+      const __m512 av = _mm512_set1_ps(column[r * rs]);
+#pragma GCC unroll 4
+      for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
+    }
+    b += ldb;
+  }
+  const __m512 alpha_v = _mm512_set1_ps(alpha), beta_v = _mm512_set1_ps(beta);
+#pragma GCC unroll 16
+  for (int r = 0; r < R; ++r) {
+    float* row = c + r * ldc;
+#pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) {
+      const __mmask16 mask = v == NV - 1 ? last : __mmask16(0xFFFF);
+      __m512 result = _mm512_mul_ps(acc[r][v], alpha_v);
+      if (beta != 0.0f) result = _mm512_fmadd_ps(beta_v, _mm512_maskz_loadu_ps(mask, row + v * 16), result);
+      _mm512_mask_storeu_ps(row + v * 16, mask, result);
+    }
+  }
+}
+
+using Tile = void (*)(int, const float*, Index, Index, const float*, Index, __mmask16, float, float, float*, Index);
+
+// Rows per tile for NV vectors: 24 accumulators at 3–4 vectors, 12 below (enough
+// independent FMAs to cover the latency, registers left for B and the broadcast).
+constexpr int max_rows(int nv) { return nv >= 4 ? 6 : nv == 3 ? 8 : 12; }
+
+template <int NV, std::size_t... I>
+constexpr std::array<Tile, sizeof...(I)> make_tiles(std::index_sequence<I...>) noexcept {
+  return {&tile<int(I) + 1, NV>...};
+}
+template <int NV>
+inline constexpr auto tiles = make_tiles<NV>(std::make_index_sequence<max_rows(NV)>{});
+
+inline void product(int m, int n, int k, float alpha, const float* a, Index rs, Index cs, const float* b, Index ldb,
+                    float beta, float* c, Index ldc) noexcept {
+  for (int j0 = 0; j0 < n; j0 += 64) {
+    const int width = std::min(64, n - j0), nv = (width + 15) / 16;
+    const __mmask16 last = lane_mask(width - 16 * (nv - 1));
+    const int rows_per_tile = max_rows(nv);
+    for (int i0 = 0; i0 < m; i0 += rows_per_tile) {
+      const int rows = std::min(rows_per_tile, m - i0);
+      const float* a_tile = a + i0 * rs;
+      float* c_tile = c + Index(i0) * ldc + j0;
+      const float* b_tile = b + j0;
+      switch (nv) {
+        case 1: tiles<1>[rows - 1](k, a_tile, rs, cs, b_tile, ldb, last, alpha, beta, c_tile, ldc); break;
+        case 2: tiles<2>[rows - 1](k, a_tile, rs, cs, b_tile, ldb, last, alpha, beta, c_tile, ldc); break;
+        case 3: tiles<3>[rows - 1](k, a_tile, rs, cs, b_tile, ldb, last, alpha, beta, c_tile, ldc); break;
+        default: tiles<4>[rows - 1](k, a_tile, rs, cs, b_tile, ldb, last, alpha, beta, c_tile, ldc); break;
+      }
+    }
+  }
+}
+
+}  // namespace avx512
+#endif
+
+// C[m × n] = alpha · op(A)[m × k] · B[k × n] + beta · C, all row-major with the given
+// strides; beta == 0 overwrites C. (B is never transposed: transpose() it first.)
+template <class S>
+void product(Trans ta, int m, int n, int k, S alpha, const S* a, int lda, const S* b, int ldb, S beta, S* c,
+             int ldc) noexcept {
+  if (m <= 0 || n <= 0) return;
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<S, float>) {
+    if (k <= 0) {
+      gemm<S>(ta, Trans::No, m, n, 0, alpha, a, lda, b, ldb, beta, c, ldc);
+      return;
+    }
+    const Index rs = ta == Trans::No ? lda : 1, cs = ta == Trans::No ? 1 : lda;
+    avx512::product(m, n, k, alpha, a, rs, cs, b, ldb, beta, c, ldc);
+    return;
+  }
+#endif
+  gemm<S>(ta, Trans::No, m, n, k, alpha, a, lda, b, std::max(ldb, std::max(1, n)), beta, c, ldc);
+}
+
+// dst[c, r] = src[r, c] for r < rows, c < cols (dst row stride ldd ≥ rows).
+template <class S>
+void transpose(const S* src, int rows, int cols, int lds, S* dst, int ldd) noexcept {
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<S, float>) {
+    using gcrl::nn::detail::avx512::lane_mask;
+    for (int r0 = 0; r0 < rows; r0 += 16) {
+      const int height = std::min(16, rows - r0);
+      for (int c0 = 0; c0 < cols; c0 += 16) {
+        const int width = std::min(16, cols - c0);
+        __m512 block[16];
+        for (int r = 0; r < 16; ++r)
+          block[r] = r < height ? _mm512_maskz_loadu_ps(lane_mask(width), src + Index(r0 + r) * lds + c0)
+                                : _mm512_setzero_ps();
+        gcrl::nn::detail::avx512::transpose16(block);
+        for (int c = 0; c < width; ++c) _mm512_mask_storeu_ps(dst + Index(c0 + c) * ldd + r0, lane_mask(height), block[c]);
+      }
+    }
+    return;
+  }
+#endif
+  for (int r = 0; r < rows; ++r)
+    for (int c = 0; c < cols; ++c) dst[Index(c) * ldd + r] = src[Index(r) * lds + c];
+}
+
+// ---- softmax pieces ----------------------------------------------------------------------
+
+#if defined(__AVX512F__)
+// e^x, 16 lanes, for x ≤ 88: e^x = 2^n · 2^f with n = round(x·log₂e) and f = x·log₂e − n in
+// [−½, ½] (one fused multiply-add), 2^f by a degree-5 polynomial fitted for relative error
+// (1.8e-7 in float), scaled by 2^n with scalef: 10 instructions for 16 lanes.
+// Lanes below ln(FLT_MIN) (−∞ included) give exactly 0, so a hidden score becomes a weight of
+// exactly zero; NaN stays NaN.
+inline __m512 exp16(__m512 x) noexcept {
+  const __mmask16 kept = _mm512_cmp_ps_mask(x, _mm512_set1_ps(-87.33654f), _CMP_NLT_UQ);
+  const __m512 log2e = _mm512_set1_ps(1.44269504088896341f);
+  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, log2e), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  const __m512 f = _mm512_fmsub_ps(x, log2e, n);
+  __m512 p = _mm512_set1_ps(1.3268215116e-3f);
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(9.6715111285e-3f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(5.5507216603e-2f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(2.4022242427e-1f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(6.9314700365e-1f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(1.0f));
+  return _mm512_maskz_scalef_ps(kept, p, n);
+}
+
+// The sum and the max of the 16 lanes. (_mm512_reduce_add_ps and _max_ps trip GCC 12's
+// -Wuninitialized on their internal _mm256_undefined_pd; the maskz extract does not.)
+inline __m256 low_half(__m512 v) noexcept {
+  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 0));
+}
+inline __m256 high_half(__m512 v) noexcept {
+  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 1));
+}
+inline float sum16(__m512 v) noexcept {
+  const __m256 s = _mm256_add_ps(low_half(v), high_half(v));
+  __m128 t = _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
+  t = _mm_add_ps(t, _mm_movehl_ps(t, t));
+  t = _mm_add_ss(t, _mm_movehdup_ps(t));
+  return _mm_cvtss_f32(t);
+}
+inline float max16(__m512 v) noexcept {
+  const __m256 s = _mm256_max_ps(low_half(v), high_half(v));
+  __m128 t = _mm_max_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
+  t = _mm_max_ps(t, _mm_movehl_ps(t, t));
+  t = _mm_max_ss(t, _mm_movehdup_ps(t));
+  return _mm_cvtss_f32(t);
+}
+#endif
+
+// row[j] = e^(row[j] − shift) for j < n; returns their sum. −∞ entries give 0.
+template <class S>
+S exp_shifted(S* row, int n, S shift) noexcept {
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<S, float>) {
+    const __m512 s = _mm512_set1_ps(shift);
+    __m512 sum = _mm512_setzero_ps();
+    for (int j = 0; j < n; j += 16) {
+      const __mmask16 m = n - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - j)) - 1u);
+      const __m512 e = _mm512_maskz_mov_ps(m, exp16(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, row + j), s)));
+      _mm512_mask_storeu_ps(row + j, m, e);
+      sum = _mm512_add_ps(sum, e);
+    }
+    return sum16(sum);
+  }
+#endif
+  S sum = 0;
+  for (int j = 0; j < n; ++j) {
+    row[j] = std::exp(row[j] - shift);
+    sum += row[j];
+  }
+  return sum;
+}
+
+#if defined(__AVX512F__)
+// exp_rows for G rows at once: their dependency chains interleave.
+template <int G>
+void exp_rows_group(float* p, Index ld, int n, const float* shift, float* sums) noexcept {
+  __m512 shifts[G], acc[G];
+#pragma GCC unroll 4
+  for (int g = 0; g < G; ++g) {
+    shifts[g] = _mm512_set1_ps(shift[g] == -std::numeric_limits<float>::infinity() ? 0.0f : shift[g]);
+    acc[g] = _mm512_setzero_ps();
+  }
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = n - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - j)) - 1u);
+#pragma GCC unroll 4
+    for (int g = 0; g < G; ++g) {
+      float* at = p + g * ld + j;
+      const __m512 e = _mm512_maskz_mov_ps(m, exp16(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, at), shifts[g])));
+      _mm512_mask_storeu_ps(at, m, e);
+      acc[g] = _mm512_add_ps(acc[g], e);
+    }
+  }
+#pragma GCC unroll 4
+  for (int g = 0; g < G; ++g) sums[g] = sum16(acc[g]);
+}
+#endif
+
+// For r < rows: row r (at p + r·ld), entries [0, n) = e^(x − shift[r]), and sums[r] = their
+// sum. A shift of −∞ (a fully hidden row, all −∞) gives a row of zeros and a sum of 0.
+template <class S>
+void exp_rows(S* p, int ld, int rows, int n, const S* shift, S* sums) noexcept {
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<S, float>) {
+    int r = 0;
+    for (; r + 4 <= rows; r += 4) exp_rows_group<4>(p + Index(r) * ld, ld, n, shift + r, sums + r);
+    for (; r < rows; ++r) exp_rows_group<1>(p + Index(r) * ld, ld, n, shift + r, sums + r);
+    return;
+  }
+#endif
+  for (int r = 0; r < rows; ++r) {
+    S* row = p + Index(r) * ld;
+    const S s = shift[r] == -std::numeric_limits<S>::infinity() ? S(0) : shift[r];
+    S sum = 0;
+    for (int j = 0; j < n; ++j) {
+      row[j] = std::exp(row[j] - s);
+      sum += row[j];
+    }
+    sums[r] = sum;
+  }
+}
+
+template <class S>
+void scale_row(S* row, int n, S factor) noexcept {
+  for (int j = 0; j < n; ++j) row[j] *= factor;
+}
+
+template <class S>
+S dot(const S* a, const S* b, int n) noexcept {
+  using Vector = Eigen::Map<const Eigen::Matrix<S, 1, Eigen::Dynamic>>;
+  return Vector(a, n).dot(Vector(b, n));
+}
+
+// Bit c set when bytes[c] != 0, for c < n ≤ 64.
+inline std::uint64_t nonzero_bits(const std::uint8_t* bytes, int n) noexcept {
+  if (n <= 0) return 0;
+#if defined(__AVX512BW__)
+  const __mmask64 lanes = n >= 64 ? ~__mmask64(0) : (__mmask64(1) << n) - 1;
+  const __m512i x = _mm512_maskz_loadu_epi8(lanes, bytes);
+  return _mm512_test_epi8_mask(x, x);
+#else
+  std::uint64_t bits = 0;
+  for (int c = 0; c < n; ++c) bits |= std::uint64_t(bytes[c] != 0) << c;
+  return bits;
+#endif
+}
+
+// One row of scores: writes −∞ over the hidden ones (columns at or past `end`, and where
+// padding or boolean — either null — is nonzero) and returns the row's max (−∞ when all are
+// hidden).
+template <class S>
+S mask_row_max(S* row, int cols, int end, const std::uint8_t* padding, const std::uint8_t* boolean) noexcept {
+  constexpr S minus_infinity = -std::numeric_limits<S>::infinity();
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<S, float>) {
+    __m512 best = _mm512_set1_ps(minus_infinity);
+    const __m512 hidden_value = _mm512_set1_ps(minus_infinity);
+    for (int c0 = 0; c0 < cols; c0 += 64) {
+      const int n = std::min(64, cols - c0), visible = std::clamp(end - c0, 0, n);
+      std::uint64_t hidden = visible < 64 ? ~std::uint64_t(0) << visible : 0;
+      if (padding != nullptr) hidden |= nonzero_bits(padding + c0, visible);
+      if (boolean != nullptr) hidden |= nonzero_bits(boolean + c0, visible);
+      for (int v = 0; v * 16 < n; ++v) {
+        const int left = n - v * 16;
+        const __mmask16 lanes = left >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << left) - 1u);
+        const auto hide = __mmask16(hidden >> (16 * v));
+        float* at = row + c0 + 16 * v;
+        const __m512 x = _mm512_mask_mov_ps(_mm512_maskz_loadu_ps(lanes, at), hide, hidden_value);
+        if (hide != 0) _mm512_mask_storeu_ps(at, lanes, x);
+        best = _mm512_mask_max_ps(best, lanes, best, x);
+      }
+    }
+    return max16(best);
+  }
+#endif
+  S best = minus_infinity;
+  for (int c = 0; c < cols; ++c) {
+    if (c >= end || (padding != nullptr && padding[c] != 0) || (boolean != nullptr && boolean[c] != 0)) {
+      row[c] = minus_infinity;
+    } else {
+      best = std::max(best, row[c]);
+    }
+  }
+  return best;
+}
+
+// ---- dropout bits ------------------------------------------------------------------------
+
+// Attention dropout: a counter-based keep/drop bit (splitmix64 of the seed and the weight's
+// position), so the same bits come back in the backward and in any tiling.
+struct DropoutBits {
+  std::uint64_t seed = 0;
+  std::uint64_t threshold = 0;  // keep when the hash's high 32 bits are ≥ threshold
+  double scale = 1.0;           // 1/(1 − p)
+  bool active = false;
+
+  DropoutBits(double probability, std::uint64_t seed_)
+      : seed(seed_), threshold(static_cast<std::uint64_t>(probability * 4294967296.0 + 0.5)),
+        scale(probability < 1.0 ? 1.0 / (1.0 - probability) : 0.0), active(probability > 0.0) {}
+
+  bool keep(std::uint64_t position) const noexcept {
+    std::uint64_t z = seed + (position + 1) * 0x9e3779b97f4a7c15ULL;
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+    z ^= z >> 31;
+    return (z >> 32) >= threshold;
+  }
+  // out[r, c] = in[r, c] · (kept ? scale : 0) for the tile at query i0, key j0 of item `item`
+  // (out may be in). columns, when not null, holds the original key position of each column
+  // (compacted keys), so a weight keeps its bit whatever the key layout.
+  template <class S>
+  void apply(const S* in, int ldi, S* out, int ldo, int rows, int cols, int item, int i0, int j0, int tq, int tk,
+             const S* columns = nullptr) const noexcept {
+    const S kept = S(scale);
+    for (int r = 0; r < rows; ++r) {
+      const std::uint64_t row = (std::uint64_t(item) * std::uint64_t(tq) + std::uint64_t(i0 + r)) * std::uint64_t(tk);
+      const S* src = in + Index(r) * ldi;
+      S* dst = out + Index(r) * ldo;
+      for (int c = 0; c < cols; ++c) {
+        const std::uint64_t key = columns != nullptr ? std::uint64_t(columns[c]) : std::uint64_t(j0 + c);
+        dst[c] = keep(row + key) ? src[c] * kept : S(0);
+      }
+    }
+  }
+};
+
+}  // namespace gcrl::nn::attention::detail
