@@ -381,6 +381,13 @@ TEST_CASE("MultiHeadAttention: torch's state_dict names and shapes") {
   CHECK(tensors[3].name == "blocks.0.attn.out_proj.bias");
   CHECK(tensors[3].shape == std::vector<std::int64_t>{16});
   CHECK(arena.parameter_count() == 4 * 16 * 16 + 4 * 16);
+  // A mask or a batch that does not fit the input is refused with the sizes named.
+  Rows<float, 16> x = Rows<float, 16>::Zero(6, 16);
+  MultiHeadAttention<float, 16, 4>::Workspace ws;
+  const std::vector<std::uint8_t> padding(5, 0);
+  CHECK_THROWS_WITH_AS(attn.forward(x, 2, AttentionMask{.key_padding = padding}, ws),
+                       doctest::Contains("2 sequences of 3 queries and 3 keys"), Error);
+  CHECK_THROWS_AS(attn.forward(x, 4, AttentionMask{}, ws), Error);
 }
 
 TEST_CASE("MultiHeadAttention: self-attention gradients match finite differences, every mask, both algorithms") {

@@ -45,6 +45,7 @@
 #include <vector>
 
 #include "gcrl/core/aligned_allocator.hpp"
+#include "gcrl/core/error.hpp"
 #include "gcrl/core/parameter_arena.hpp"
 #include "gcrl/core/random.hpp"
 #include "gcrl/core/tensor.hpp"
@@ -204,7 +205,9 @@ class MultiHeadAttention {
   }
 
   static int sequence_length(const Rows<S, DModel>& x, int batch) {
-    assert(batch >= 1 && x.rows() % batch == 0 && x.rows() > 0);
+    if (batch < 1 || x.rows() == 0 || x.rows() % batch != 0)
+      throw Error("attention: " + std::to_string(x.rows()) + " rows are not " + std::to_string(batch) +
+                  " sequences of equal length");
     return static_cast<int>(x.rows() / batch);
   }
 
@@ -247,7 +250,10 @@ class MultiHeadAttention {
 
   void attend(int batch, int tq, int tk, const S* q, int ldq, const S* k, const S* v, int ldkv,
               const AttentionMask& mask, Workspace& ws) {
-    assert(mask.fits(batch, tq, tk));
+    if (!mask.fits(batch, tq, tk))
+      throw Error("attention: the mask does not fit " + std::to_string(batch) + " sequences of " + std::to_string(tq) +
+                  " queries and " + std::to_string(tk) + " keys (key padding needs batch × Tk bytes, key lengths "
+                  "batch values, the boolean mask Tq × Tk bytes)");
     auto& problem = ws.problem;
     problem.batch = batch;
     problem.heads = Heads;

@@ -28,6 +28,9 @@ struct MlpTypes<S, std::index_sequence<I...>, Widths...> {
 template <class S, Activation Act, int... Widths>
 class Mlp {
   static_assert(sizeof...(Widths) >= 2, "an MLP needs at least an input and an output width");
+  // The activations run in place, so the backward sees only their outputs: an activation whose
+  // derivative needs its input (GELU) would give wrong gradients here. Use FeedForward for it.
+  static_assert(!requires { Act::backward_reads_input; }, "Mlp supports output-derivative activations only (ReLU, Tanh)");
   using Types = detail::MlpTypes<S, std::make_index_sequence<sizeof...(Widths) - 1>, Widths...>;
 
  public:
