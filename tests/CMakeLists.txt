@@ -19,16 +19,10 @@ gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp
 gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp
                  algo/test_ppo.cpp algo/test_intrinsic.cpp)
 
-# Its own binary: EIGEN_RUNTIME_NO_MALLOC and a counting operator new must cover every TU in it.
-add_executable(test_no_allocation nn/test_no_allocation.cpp)
-target_link_libraries(test_no_allocation PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
-add_test(NAME test_no_allocation COMMAND test_no_allocation)
-add_executable(test_no_allocation_fusion nn/test_no_allocation_fusion.cpp)
-target_link_libraries(test_no_allocation_fusion PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
-add_test(NAME test_no_allocation_fusion COMMAND test_no_allocation_fusion)
-add_executable(test_no_allocation_blocks nn/test_no_allocation_blocks.cpp)
-target_link_libraries(test_no_allocation_blocks PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
-add_test(NAME test_no_allocation_blocks COMMAND test_no_allocation_blocks)
+# Its own binary: EIGEN_RUNTIME_NO_MALLOC and the counting operator new must cover every TU in it.
+gcrl_test_binary(test_no_allocation nn/counting_allocator.cpp nn/test_no_allocation.cpp
+                 nn/test_no_allocation_blocks.cpp nn/test_no_allocation_fusion.cpp)
+target_compile_definitions(test_no_allocation PRIVATE EIGEN_RUNTIME_NO_MALLOC)
 
 if(GCRL_BUILD_EXAMPLES)
   add_test(NAME test_gcsl_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_gcsl_cli.sh $<TARGET_FILE:gcsl>)

@@ -1,10 +1,10 @@
 // Steady state allocates nothing: a GCSL training step (relabelled batch, forward, backward,
 // Adam), acting, and environment steps, after one warm-up. Eigen's own allocations are
-// caught by EIGEN_RUNTIME_NO_MALLOC; everything else by counting operator new. This file
-// is its own test binary, so the Eigen setting applies to every translation unit in it.
-#define EIGEN_RUNTIME_NO_MALLOC
-#define DOCTEST_CONFIG_IMPLEMENT_WITH_MAIN
+// caught by EIGEN_RUNTIME_NO_MALLOC; everything else by counting operator new
+// (counting_allocator.hpp). The binary defines the Eigen setting for all its translation units.
 #include <doctest/doctest.h>
+
+#include "counting_allocator.hpp"
 
 #include <atomic>
 #include <cstdlib>
@@ -20,34 +20,6 @@
 #include "gcrl/nn/bf16_inference.hpp"
 #include "gcrl/nn/mlp_policy.hpp"
 
-namespace {
-std::atomic<long> allocations{0};
-}
-
-// This file replaces both operator new and delete with malloc/free; GCC cannot see that
-// they are a matched pair.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-#endif
-
-void* operator new(std::size_t size) {
-  ++allocations;
-  if (void* p = std::malloc(size ? size : 1)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) { return operator new(size); }
-void* operator new(std::size_t size, std::align_val_t alignment) {
-  ++allocations;
-  const auto a = static_cast<std::size_t>(alignment);
-  if (void* p = std::aligned_alloc(a, (size + a - 1) / a * a)) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
 
 using namespace gcrl;
 

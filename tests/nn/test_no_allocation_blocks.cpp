@@ -2,10 +2,10 @@
 // decoder (the report's S-size shape, dropout on, hindsight key padding, one decoder query,
 // Linear head, cross-entropy, Adam) and a GPT stack (causal) — after one warm-up. Eigen's own
 // allocations are caught by EIGEN_RUNTIME_NO_MALLOC, everything else by counting operator new.
-// Its own binary, so the Eigen setting applies to every translation unit in it.
-#define EIGEN_RUNTIME_NO_MALLOC
-#define DOCTEST_CONFIG_IMPLEMENT_WITH_MAIN
+// Part of the test_no_allocation binary (counting_allocator.hpp).
 #include <doctest/doctest.h>
+
+#include "counting_allocator.hpp"
 
 #include <atomic>
 #include <cstdint>
@@ -20,32 +20,6 @@
 #include "gcrl/nn/linear.hpp"
 #include "gcrl/nn/losses.hpp"
 
-namespace {
-std::atomic<long> allocations{0};
-}
-
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-#endif
-
-void* operator new(std::size_t size) {
-  ++allocations;
-  if (void* p = std::malloc(size ? size : 1)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) { return operator new(size); }
-void* operator new(std::size_t size, std::align_val_t alignment) {
-  ++allocations;
-  const auto a = static_cast<std::size_t>(alignment);
-  if (void* p = std::aligned_alloc(a, (size + a - 1) / a * a)) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
 
 using namespace gcrl;
 
