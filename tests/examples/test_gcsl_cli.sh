@@ -4,19 +4,8 @@
 # an uninterrupted run with the same seed ends (the final weights are byte-identical).
 set -euo pipefail
 gcsl=$1
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
-fail() { echo "FAIL: $*" >&2; exit 1; }
-
-expect_refusal() {  # expected-text, arguments...
-  local text=$1; shift
-  set +e
-  "$gcsl" "$@" > "$work/out.txt" 2>&1
-  local rc=$?
-  set -e
-  [[ $rc -ne 0 ]] || fail "gcsl $* exited 0"
-  grep -q -- "$text" "$work/out.txt" || fail "gcsl $* did not say '$text': $(cat "$work/out.txt")"
-}
+program=$gcsl
+source "$(dirname "$0")/cli_harness.sh"
 expect_refusal "unknown option '--bogus'" --bogus 1
 expect_refusal "usage: gcsl" --bogus 1
 expect_refusal "unknown environment 'moon'" --env moon --out "$work/x"

@@ -4,19 +4,8 @@
 # the checkpoints; the same seed gives the same curve.
 set -euo pipefail
 intrinsic=$1
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
-fail() { echo "FAIL: $*" >&2; exit 1; }
-
-expect_refusal() {  # expected-text, arguments...
-  local text=$1; shift
-  set +e
-  "$intrinsic" "$@" > "$work/out.txt" 2>&1
-  local rc=$?
-  set -e
-  [[ $rc -ne 0 ]] || fail "intrinsic $* exited 0"
-  grep -q -- "$text" "$work/out.txt" || fail "intrinsic $* did not say '$text': $(cat "$work/out.txt")"
-}
+program=$intrinsic
+source "$(dirname "$0")/cli_harness.sh"
 expect_refusal "unknown option '--bogus'" --bogus 1
 expect_refusal "usage: intrinsic" --bogus 1
 expect_refusal "unknown environment 'moon'" --env moon --out "$work/x"
