@@ -1,5 +1,6 @@
-// Everything a GCSL user needs: the nn core and the MLP policy, the goal environments,
-// the GCSL trainer and evaluation, and the observers (progress bar, CSV curve, checkpoints).
+// Everything a GCSL user needs: the nn core, the MLP and transformer policies (and the EMA
+// target wrapper), the goal environments, the GCSL trainer and evaluation, and the observers
+// (progress bar with collapse warnings, CSV curve, checkpoints).
 #pragma once
 
 #include "gcrl/core/error.hpp"
@@ -14,6 +15,8 @@
 #include "gcrl/nn/gemm.hpp"
 #include "gcrl/nn/gradient_clipping.hpp"
 #include "gcrl/nn/mlp_policy.hpp"
+#include "gcrl/nn/target_network_policy.hpp"
+#include "gcrl/nn/transformer_policy.hpp"
 
 #include "gcrl/env/discretized.hpp"
 #include "gcrl/env/door.hpp"
@@ -23,6 +26,7 @@
 #include "gcrl/env/pusher.hpp"
 
 #include "gcrl/algo/checkpoint_writer.hpp"
+#include "gcrl/algo/collapse_detector.hpp"
 #include "gcrl/algo/curve_writer.hpp"
 #include "gcrl/algo/evaluate.hpp"
 #include "gcrl/algo/gcsl.hpp"

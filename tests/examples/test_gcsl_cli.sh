@@ -10,6 +10,9 @@ expect_refusal "unknown option '--bogus'" --bogus 1
 expect_refusal "usage: gcsl" --bogus 1
 expect_refusal "unknown environment 'moon'" --env moon --out "$work/x"
 expect_refusal "unknown policy 'rnn'" --policy rnn --out "$work/x"
+expect_refusal "unknown or repeated policy option '+foo'" --policy gated+foo --out "$work/x"
+expect_refusal "unknown or repeated policy option '+vr'" --policy gated+vr+vr --out "$work/x"
+expect_refusal "+vr is for the transformer policies" --policy mlp+vr --out "$work/x"
 expect_refusal "--steps needs an integer" --steps ten --out "$work/x"
 expect_refusal "--steps needs an integer" --steps -5 --out "$work/x"
 expect_refusal "needs a value" --seed
@@ -22,27 +25,44 @@ for env in pointmass-empty pointmass-rooms lunar pusher door; do
   grep -q "\"env\": \"$env\"" "$work/$env/summary.json" || fail "--env $env: summary.json names another env"
 done
 
-args=(--env pointmass-empty --policy mlp --steps 6000 --seed 3 --eval-every 1000 --eval-episodes 5 --quiet)
-"$gcsl" "${args[@]}" --out "$work/whole" > /dev/null 2>&1
-
-# Kill a second run with SIGKILL part-way, then resume it.
-"$gcsl" "${args[@]}" --out "$work/killed" > /dev/null 2>&1 &
-pid=$!
-for _ in $(seq 1 200); do
-  if [[ -f "$work/killed/curve.csv" ]] && (( $(wc -l < "$work/killed/curve.csv") >= 4 )); then break; fi
-  sleep 0.05
+# Every policy preset trains (a few hundred gradient steps) and writes its weights.
+for policy in mlp+tgt full-s full-l constrained+vr base concat film gated+tgt+vr; do
+  "$gcsl" --policy "$policy" --steps 1200 --eval-every 600 --eval-episodes 2 --quiet --out "$work/$policy" \
+    > /dev/null 2>&1 || fail "gcsl --policy $policy did not run"
+  grep -q "\"policy\": \"$policy\"" "$work/$policy/summary.json" || fail "--policy $policy: wrong summary"
 done
-kill -9 "$pid" 2> /dev/null || true
-wait "$pid" 2> /dev/null || true
-[[ -f "$work/killed/checkpoint.safetensors" ]] || fail "no checkpoint after the kill"
-[[ ! -f "$work/killed/summary.json" ]] || fail "the killed run had already finished: make it longer"
-"$gcsl" --resume "$work/killed" > /dev/null 2>&1
+[[ -f "$work/gated+tgt+vr/target.safetensors" ]] || fail "+tgt wrote no target.safetensors"
 
-cmp -s "$work/whole/policy.safetensors" "$work/killed/policy.safetensors" || fail "resumed weights differ"
-# Same curve apart from wall-clock: rows of the interrupted session are replaced, not repeated.
-cut -d, -f1-4,6- "$work/whole/curve.csv" > "$work/a.csv"
-cut -d, -f1-4,6- "$work/killed/curve.csv" > "$work/b.csv"
-cmp -s "$work/a.csv" "$work/b.csv" || fail "resumed curve differs: $(diff "$work/a.csv" "$work/b.csv" | head)"
-grep -q '"resumed": true' "$work/killed/summary.json" || fail "summary does not say resumed"
-grep -q '"final_success_ratio"' "$work/whole/summary.json" || fail "summary lacks final_success_ratio"
+# kill_and_resume NAME ARGS...: a run killed once its curve has 4 rows, then resumed, ends with
+# the same weights and curve as an uninterrupted run.
+kill_and_resume() {
+  local name=$1; shift
+  "$gcsl" "$@" --out "$work/$name-whole" > /dev/null 2>&1
+  "$gcsl" "$@" --out "$work/$name-killed" > /dev/null 2>&1 &
+  local pid=$!
+  for _ in $(seq 1 400); do
+    if [[ -f "$work/$name-killed/curve.csv" ]] && (( $(wc -l < "$work/$name-killed/curve.csv") >= 4 )); then break; fi
+    sleep 0.05
+  done
+  kill -9 "$pid" 2> /dev/null || true
+  wait "$pid" 2> /dev/null || true
+  [[ -f "$work/$name-killed/checkpoint.safetensors" ]] || fail "$name: no checkpoint after the kill"
+  [[ ! -f "$work/$name-killed/summary.json" ]] || fail "$name: the killed run had already finished: make it longer"
+  "$gcsl" --resume "$work/$name-killed" > /dev/null 2>&1
+  for weights in policy target; do
+    [[ -f "$work/$name-whole/$weights.safetensors" ]] || continue
+    cmp -s "$work/$name-whole/$weights.safetensors" "$work/$name-killed/$weights.safetensors" ||
+      fail "$name: resumed $weights weights differ"
+  done
+  # Same curve apart from wall-clock: rows of the interrupted session are replaced, not repeated.
+  cut -d, -f1-4,6- "$work/$name-whole/curve.csv" > "$work/a.csv"
+  cut -d, -f1-4,6- "$work/$name-killed/curve.csv" > "$work/b.csv"
+  cmp -s "$work/a.csv" "$work/b.csv" || fail "$name: resumed curve differs: $(diff "$work/a.csv" "$work/b.csv" | head)"
+  grep -q '"resumed": true' "$work/$name-killed/summary.json" || fail "$name: summary does not say resumed"
+}
+kill_and_resume mlp --env pointmass-empty --policy mlp --steps 6000 --seed 3 --eval-every 1000 --eval-episodes 5 --quiet
+# The transformer's checkpoint also holds its EMA target and its dropout streams.
+kill_and_resume gated --env pointmass-empty --policy gated+tgt+vr --steps 2000 --seed 4 --eval-every 400 \
+  --eval-episodes 2 --quiet
+grep -q '"final_success_ratio"' "$work/mlp-whole/summary.json" || fail "summary lacks final_success_ratio"
 echo "test_gcsl_cli: passed"

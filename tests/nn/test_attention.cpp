@@ -468,6 +468,31 @@ TEST_CASE("MultiHeadAttention: dropout on the attention weights (training only, 
   }
 }
 
+TEST_CASE("attention dropout: the vectorised mask is the scalar hash's, for any width and key layout") {
+  const attention::detail::DropoutBits bits(0.3, 987654321);
+  const int rows = 3, cols = 21, ld = 24, item = 5, i0 = 2, j0 = 7, tq = 9, tk = 40;
+  std::vector<float> in(std::size_t(rows) * ld);
+  std::vector<float> out(in.size(), -1.0f);
+  std::vector<float> columns(static_cast<std::size_t>(cols));
+  for (std::size_t i = 0; i < in.size(); ++i) in[i] = 0.5f + float(i);
+  for (int c = 0; c < cols; ++c) columns[std::size_t(c)] = float(3 + 2 * c);  // compacted keys
+  for (const float* layout : {static_cast<const float*>(nullptr), static_cast<const float*>(columns.data())}) {
+    bits.apply(in.data(), ld, out.data(), ld, rows, cols, item, i0, j0, tq, tk, layout);
+    int dropped = 0;
+    for (int r = 0; r < rows; ++r)
+      for (int c = 0; c < cols; ++c) {
+        const std::uint64_t row = (std::uint64_t(item) * tq + std::uint64_t(i0 + r)) * tk;
+        const std::uint64_t key = layout ? std::uint64_t(columns[std::size_t(c)]) : std::uint64_t(j0 + c);
+        const float x = in[std::size_t(r * ld + c)];
+        const float expected = bits.keep(row + key) ? x * float(bits.scale) : 0.0f;
+        dropped += expected == 0.0f;
+        CHECK(out[std::size_t(r * ld + c)] == expected);
+      }
+    CHECK(dropped > 5);
+    CHECK(dropped < 35);
+  }
+}
+
 TEST_CASE("attention masks: a hidden key or value changes nothing; causal never looks ahead") {
   Rng rng(26);
   using Attention = MultiHeadAttention<double, 8, 2>;

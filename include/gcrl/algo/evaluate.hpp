@@ -25,6 +25,7 @@ struct EvaluationResult {
   double action_entropy = 0.0;    // mean entropy (nats) of the policy's action distribution
   double top_action_share = 0.0;  // share of the most frequent action among those taken
   int episodes = 0;
+  int top_action = -1;            // the most frequent action among those taken (-1: none)
 };
 
 namespace detail {
@@ -58,7 +59,9 @@ EvaluationResult run_evaluation(Env& env, int episodes, int horizon, Rng& rng, C
     result.success_ratio = double(successes) / episodes;
     result.final_distance = distance_sum / episodes;
     result.action_entropy = entropy_sum / double(decisions);
-    result.top_action_share = double(*std::max_element(counts.begin(), counts.end())) / double(decisions);
+    const auto top = std::max_element(counts.begin(), counts.end());
+    result.top_action = static_cast<int>(top - counts.begin());
+    result.top_action_share = double(*top) / double(decisions);
   }
   return result;
 }

@@ -97,6 +97,14 @@ class Run {
     writer.add("optimizer.first_moment", {std::int64_t(optimizer_.first_moment().size())}, optimizer_.first_moment());
     writer.add("optimizer.second_moment", {std::int64_t(optimizer_.second_moment().size())},
                optimizer_.second_moment());
+    if constexpr (has_target) {
+      for (const auto& tensor : policy_.target_parameters().tensors())
+        writer.add("target." + tensor.name, tensor.shape, policy_.target_parameters().value_of(tensor));
+    }
+    if constexpr (has_dropout_streams) {
+      const auto words = dropout_stream_words();
+      writer.add("policy_rng", {std::int64_t(words.size())}, words);
+    }
     buffer_.write(writer, "buffer.");
     const auto& a = rng_.state();
     const auto& b = evaluation_rng_.state();
@@ -126,6 +134,19 @@ class Run {
                     "' is missing: the checkpoint is of another policy");
       file.read("policy." + tensor.name, tensor.shape, std::span<S>(parameters.data() + tensor.offset, tensor.size));
     }
+    std::vector<S> target;
+    if constexpr (has_target) {
+      auto& arena = policy_.target_parameters();
+      target.assign(arena.values().begin(), arena.values().end());
+      for (const auto& tensor : arena.tensors())
+        file.read("target." + tensor.name, tensor.shape, std::span<S>(target.data() + tensor.offset, tensor.size));
+    }
+    std::vector<std::uint64_t> dropout_words;
+    if constexpr (has_dropout_streams) {
+      dropout_words = file.read_vector<std::uint64_t>("policy_rng");
+      if (dropout_words.size() != dropout_stream_words().size())
+        throw Error(path.string() + ": the checkpoint's dropout streams do not fit this policy");
+    }
     const auto n = std::int64_t(optimizer_.first_moment().size());
     std::vector<S> first(static_cast<std::size_t>(n)), second(static_cast<std::size_t>(n));
     file.read("optimizer.first_moment", {n}, std::span<S>(first));
@@ -140,6 +161,14 @@ class Run {
     file.require_all_consumed();
 
     std::copy(parameters.begin(), parameters.end(), policy_.parameters().values().begin());
+    if constexpr (has_target) std::copy(target.begin(), target.end(), policy_.target_parameters().values().begin());
+    if constexpr (has_dropout_streams) {
+      std::size_t i = 0;
+      policy_.for_each_rng([&](Rng& stream) {
+        stream.set_state({dropout_words[i], dropout_words[i + 1], dropout_words[i + 2], dropout_words[i + 3]});
+        i += 4;
+      });
+    }
     optimizer_.first_moment() = std::move(first);
     optimizer_.second_moment() = std::move(second);
     optimizer_.set_steps(counters[4]);
@@ -161,6 +190,19 @@ class Run {
   double wall_seconds() const { return wall_seconds_before + session_seconds(); }
 
  private:
+  // A policy with an acting copy (TGT) and with dropout streams has both in its checkpoints.
+  static constexpr bool has_target = requires(Policy& p) { p.target_parameters(); };
+  static constexpr bool has_dropout_streams = requires(Policy& p) { p.for_each_rng([](Rng&) {}); };
+
+  std::vector<std::uint64_t> dropout_stream_words() const {
+    std::vector<std::uint64_t> words;
+    if constexpr (has_dropout_streams)
+      policy_.for_each_rng([&](Rng& stream) {
+        for (auto word : stream.state()) words.push_back(word);
+      });
+    return words;
+  }
+
   Policy& policy_;
   Config config_;
   Rng& rng_;
@@ -193,7 +235,7 @@ TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, 
   auto evaluate_now = [&] {
     const auto result = evaluate(env, policy, config.eval_episodes, config.horizon, run.evaluation_rng());
     EvaluationEvent event{run.step, run.gradient_steps, result,
-                          run.loss_count ? run.loss_sum / double(run.loss_count) : 0.0, run.wall_seconds()};
+                          run.loss_count ? run.loss_sum / double(run.loss_count) : 0.0, run.wall_seconds(), Env::num_actions};
     run.loss_sum = 0.0;
     run.loss_count = 0;
     run.next_evaluation = run.step + config.eval_every;
@@ -237,6 +279,7 @@ TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, 
                       "; training stopped, earlier checkpoints are kept");
         if (config.max_gradient_norm > 0) nn::clip_gradient_norm(policy.parameters(), config.max_gradient_norm);
         run.optimizer().step(policy.parameters());
+        if constexpr (requires { policy.after_optimizer_step(); }) policy.after_optimizer_step();
         episode_loss += loss;
         run.loss_sum += loss;
         ++run.loss_count;

@@ -47,9 +47,11 @@ void sample_hindsight_batch(const TrajectoryBuffer<ObsDim>& buffer, int batch_si
     batch.goals.row(b) = Env::achieved_goal(goal_state).transpose().template cast<S>();
     batch.actions[std::size_t(b)] = buffer.action(index.trajectory, index.state_index);
     if (with_trajectories) {
-      for (int t = 0; t < horizon; ++t)
+      for (int t = 0; t < horizon; ++t) {
         for (int i = 0; i < ObsDim; ++i)
           batch.trajectories(Eigen::Index(b) * horizon + t, i) = S(buffer.state(index.trajectory, t)[i]);
+        batch.trajectory_actions[std::size_t(b * horizon + t)] = buffer.action(index.trajectory, t);
+      }
       batch.current_index[std::size_t(b)] = index.state_index;
       batch.goal_index[std::size_t(b)] = index.goal_index;
     }

@@ -1,20 +1,25 @@
 // A terminal progress bar for training runs: steps, steps/s, ETA, latest success ratio
-// and loss, redrawn in place on a terminal at most a few times a second.
+// and loss, redrawn in place on a terminal at most a few times a second. It also warns,
+// on its own line, when an evaluation shows the policy collapsed to one constant action.
 #pragma once
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 
 #include <unistd.h>
 
+#include "gcrl/algo/collapse_detector.hpp"
 #include "gcrl/algo/training_events.hpp"
 
 namespace gcrl::algo {
 
 class ProgressBar {
  public:
-  explicit ProgressBar(std::FILE* out = stderr, double seconds_between_draws = 0.25)
-      : out_(out), interval_(seconds_between_draws), interactive_(isatty(fileno(out)) != 0) {}
+  explicit ProgressBar(std::FILE* out = stderr, double seconds_between_draws = 0.25,
+                       CollapseCriteria collapse = {})
+      : out_(out), interval_(seconds_between_draws), interactive_(isatty(fileno(out)) != 0),
+        collapse_(collapse) {}
 
   void on_progress(const ProgressEvent& event) {
     const auto now = std::chrono::steady_clock::now();
@@ -40,11 +45,26 @@ class ProgressBar {
                  interactive_ ? "\r" : "", bar, 100 * fraction, static_cast<long long>(event.step),
                  static_cast<long long>(event.total_steps), rate, duration(eta).text, success, event.loss,
                  interactive_ ? "\x1b[K" : "\n");
+    mid_line_ = interactive_;
+    std::fflush(out_);
+  }
+
+  // One warning line per evaluation that shows a collapse; the bar resumes below it.
+  template <class State>
+  void on_evaluation(const EvaluationEvent& event, const State&) {
+    if (!collapsed(event.result, event.num_actions, collapse_)) return;
+    std::fprintf(out_, "%swarning: policy collapsed at step %lld: action %d taken %.1f%% of the time, "
+                 "entropy %.3f nats (uniform: %.3f)\n",
+                 mid_line_ ? "\n" : "", static_cast<long long>(event.step), event.result.top_action,
+                 100 * event.result.top_action_share, event.result.action_entropy,
+                 std::log(double(event.num_actions)));
+    mid_line_ = false;
     std::fflush(out_);
   }
 
   void on_finish(const TrainingSummary&) {
-    if (interactive_ && drawn_) std::fputc('\n', out_);
+    if (mid_line_) std::fputc('\n', out_);
+    mid_line_ = false;
   }
 
  private:
@@ -64,7 +84,9 @@ class ProgressBar {
   std::FILE* out_;
   double interval_;
   bool interactive_;
+  CollapseCriteria collapse_;
   bool drawn_ = false;
+  bool mid_line_ = false;  // the cursor sits at the end of an in-place bar
   std::chrono::steady_clock::time_point last_draw_{};
 };
 

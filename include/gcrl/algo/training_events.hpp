@@ -29,6 +29,7 @@ struct EvaluationEvent {
   EvaluationResult result;
   double loss = 0.0;                // mean training loss since the previous evaluation (0 before any update)
   double wall_seconds = 0.0;
+  int num_actions = 0;              // of the environment (0: unknown); the collapse check needs it
 };
 
 struct TrainingSummary {

@@ -20,6 +20,7 @@ struct GoalConditionedBatch {
   Rows<S, ObsDim> trajectories;       // (B·horizon) × ObsDim, trajectory b in rows [b·horizon, (b+1)·horizon)
   std::vector<int> current_index;     // B: t_s
   std::vector<int> goal_index;        // B: t_g
+  std::vector<int> trajectory_actions; // B·horizon: a_t of each trajectory, for full decoding
 
   int size() const { return static_cast<int>(actions.size()); }
 
@@ -32,6 +33,7 @@ struct GoalConditionedBatch {
       trajectories.resize(Eigen::Index(batch_size) * trajectory_length, ObsDim);
       current_index.resize(static_cast<std::size_t>(batch_size));
       goal_index.resize(static_cast<std::size_t>(batch_size));
+      trajectory_actions.resize(static_cast<std::size_t>(batch_size) * static_cast<std::size_t>(trajectory_length));
     }
   }
 };

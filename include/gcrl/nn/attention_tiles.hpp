@@ -384,7 +384,31 @@ struct DropoutBits {
       const std::uint64_t row = (std::uint64_t(item) * std::uint64_t(tq) + std::uint64_t(i0 + r)) * std::uint64_t(tk);
       const S* src = in + Index(r) * ldi;
       S* dst = out + Index(r) * ldo;
-      for (int c = 0; c < cols; ++c) {
+      int c = 0;
+#if defined(__AVX512F__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+      // The same hash, eight keys at a time (the scalar loop was a seventh of a GCSL step).
+      if constexpr (std::is_same_v<S, float>) {
+        const __m512i lanes = _mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+        const __m512i golden = _mm512_set1_epi64(std::int64_t(0x9e3779b97f4a7c15ULL));
+        const __m512i mix1 = _mm512_set1_epi64(std::int64_t(0xbf58476d1ce4e5b9ULL));
+        const __m512i mix2 = _mm512_set1_epi64(std::int64_t(0x94d049bb133111ebULL));
+        const __m512i seeds = _mm512_set1_epi64(std::int64_t(seed));
+        const __m512i limit = _mm512_set1_epi64(std::int64_t(threshold));
+        const __m256 kept8 = _mm256_set1_ps(kept);
+        for (; c + 8 <= cols; c += 8) {
+          const __m512i key = columns != nullptr ? _mm512_cvttps_epu64(_mm256_loadu_ps(columns + c))
+                                                 : _mm512_add_epi64(_mm512_set1_epi64(std::int64_t(j0 + c)), lanes);
+          const __m512i position = _mm512_add_epi64(key, _mm512_set1_epi64(std::int64_t(row + 1)));
+          __m512i z = _mm512_add_epi64(seeds, _mm512_mullo_epi64(position, golden));
+          z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 30)), mix1);
+          z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 27)), mix2);
+          z = _mm512_xor_si512(z, _mm512_srli_epi64(z, 31));
+          const __mmask8 keep_mask = _mm512_cmpge_epu64_mask(_mm512_srli_epi64(z, 32), limit);
+          _mm256_storeu_ps(dst + c, _mm256_maskz_mul_ps(keep_mask, _mm256_loadu_ps(src + c), kept8));
+        }
+      }
+#endif
+      for (; c < cols; ++c) {
         const std::uint64_t key = columns != nullptr ? std::uint64_t(columns[c]) : std::uint64_t(j0 + c);
         dst[c] = keep(row + key) ? src[c] * kept : S(0);
       }

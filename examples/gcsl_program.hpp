@@ -1,0 +1,251 @@
+// The gcsl program's parts shared by its translation units: options, the training run of one
+// (environment, policy) pair, and the policy names. Each environment's policies are compiled
+// in their own file (gcsl_<env>.cpp), so the 30 policy types per environment build in parallel.
+#pragma once
+
+#include <sys/resource.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "gcrl/gcsl.hpp"
+
+namespace gcsl_program {
+
+
+inline const char* const usage = R"(usage: gcsl [options]
+  --env NAME           pointmass-empty | pointmass-rooms | lunar | pusher | door
+                                                                   (default pointmass-empty)
+  --policy NAME        mlp | full-s | full-l | constrained | base | concat | film | gated,
+                       each optionally with +tgt (an EMA target network acts) and, for the
+                       transformers, +vr (VICReg), e.g. gated+tgt+vr   (default mlp)
+  --steps N            environment steps                           (default 200000)
+  --seed S             random seed                                 (default 0)
+  --out DIR            output folder                               (default runs/ENV-POLICY-SEED)
+  --eval-every N       steps between evaluations                   (default 2000)
+  --eval-episodes N    greedy episodes per evaluation              (default 50)
+  --collection MODE    greedy | sample, after the random phase     (default greedy)
+  --threads N          threads for the matrix products             (default 1)
+  --resume DIR         continue the run saved in DIR (its settings; --steps may extend it)
+  --quiet              no progress bar
+  --help               this text
+)";
+
+struct Options {
+  std::map<std::string, std::string> values{{"env", "pointmass-empty"}, {"policy", "mlp"},     {"steps", "200000"},
+                                            {"seed", "0"},               {"eval-every", "2000"}, {"eval-episodes", "50"},
+                                            {"collection", "greedy"},    {"threads", "1"},       {"out", ""}};
+  bool quiet = false;
+  std::string resume;
+};
+
+[[noreturn]] inline void fail(const std::string& message) {
+  std::fprintf(stderr, "gcsl: %s\n\n%s", message.c_str(), usage);
+  std::exit(2);
+}
+
+inline std::int64_t integer_option(const Options& options, const std::string& name, std::int64_t min) {
+  const std::string& text = options.values.at(name);
+  std::size_t used = 0;
+  long long value = 0;
+  try {
+    value = std::stoll(text, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used != text.size() || text.empty() || value < min)
+    fail("--" + name + " needs an integer >= " + std::to_string(min) + ", got '" + text + "'");
+  return value;
+}
+
+inline void parse_flags(const std::vector<std::string>& arguments, Options& options) {
+  for (std::size_t i = 0; i < arguments.size(); ++i) {
+    const std::string& flag = arguments[i];
+    if (flag == "--help" || flag == "-h") {
+      std::fputs(usage, stdout);
+      std::exit(0);
+    }
+    if (flag == "--quiet") {
+      options.quiet = true;
+      continue;
+    }
+    if (flag.rfind("--", 0) != 0) fail("unexpected argument '" + flag + "'");
+    const std::string name = flag.substr(2);
+    if (name != "resume" && !options.values.count(name)) fail("unknown option '" + flag + "'");
+    if (i + 1 >= arguments.size()) fail("option '" + flag + "' needs a value");
+    if (name == "resume")
+      options.resume = arguments[++i];
+    else
+      options.values[name] = arguments[++i];
+  }
+}
+
+// The settings a run was started with, so --resume can restore them.
+inline void save_arguments(const std::filesystem::path& path, const Options& options) {
+  std::ofstream out(path);
+  for (const auto& [name, value] : options.values) out << name << ' ' << value << '\n';
+}
+
+inline void load_arguments(const std::filesystem::path& path, Options& options) {
+  std::ifstream in(path);
+  if (!in) fail("cannot resume: '" + path.string() + "' not found (not a gcsl output folder?)");
+  std::string name, value;
+  while (in >> name >> value)
+    if (options.values.count(name)) options.values[name] = value;
+}
+
+inline void write_summary(const std::filesystem::path& path, const gcrl::algo::TrainingSummary& summary,
+                   const Options& options, bool resumed) {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  const auto temporary = path.string() + ".tmp";
+  {
+    std::ofstream out(temporary);
+    char buffer[1024];
+    std::snprintf(buffer, sizeof buffer,
+                  "{\n  \"env\": \"%s\",\n  \"policy\": \"%s\",\n  \"seed\": %s,\n  \"steps\": %lld,\n"
+                  "  \"gradient_steps\": %lld,\n  \"final_success_ratio\": %.6f,\n  \"final_distance\": %.6f,\n"
+                  "  \"wall_seconds\": %.3f,\n  \"train_steps_per_second\": %.1f,\n  \"env_steps_per_second\": %.1f,\n"
+                  "  \"threads\": %s,\n  \"collection\": \"%s\",\n  \"resumed\": %s,\n  \"peak_rss_mb\": %.1f\n}\n",
+                  summary.env.c_str(), options.values.at("policy").c_str(), options.values.at("seed").c_str(),
+                  static_cast<long long>(summary.steps), static_cast<long long>(summary.gradient_steps),
+                  summary.final_evaluation.success_ratio, summary.final_evaluation.final_distance,
+                  summary.wall_seconds, summary.train_steps_per_second, summary.env_steps_per_second,
+                  options.values.at("threads").c_str(), options.values.at("collection").c_str(),
+                  resumed ? "true" : "false", double(usage.ru_maxrss) / 1024.0);
+    out << buffer;
+  }
+  std::filesystem::rename(temporary, path);
+}
+
+template <class Env, class Policy>
+int run(const Options& options) {
+  namespace algo = gcrl::algo;
+  const auto seed = static_cast<std::uint64_t>(integer_option(options, "seed", 0));
+  algo::gcsl::Config config;
+  config.total_steps = integer_option(options, "steps", 1);
+  config.eval_every = integer_option(options, "eval-every", 1);
+  config.eval_episodes = static_cast<int>(integer_option(options, "eval-episodes", 1));
+  const std::string& collection = options.values.at("collection");
+  if (collection != "sample" && collection != "greedy") fail("--collection must be sample or greedy");
+  config.collection = collection == "sample" ? gcrl::ActionMode::Sample : gcrl::ActionMode::Greedy;
+  gcrl::nn::set_num_threads(static_cast<int>(integer_option(options, "threads", 1)));
+
+  const std::filesystem::path out = options.values.at("out");
+  std::filesystem::create_directories(out);
+  const bool resuming = !options.resume.empty();
+  const auto checkpoint_path = out / "checkpoint.safetensors";
+  std::int64_t resume_step = -1;
+  if (resuming) {
+    if (!std::filesystem::exists(checkpoint_path))
+      fail("cannot resume: no checkpoint at '" + checkpoint_path.string() + "'");
+    auto file = gcrl::SafetensorsFile::load(checkpoint_path);
+    resume_step = file.read_vector<std::int64_t>("counters").at(0);
+  }
+  save_arguments(out / "arguments.txt", options);
+
+  Env env;
+  gcrl::Rng rng(seed);
+  Policy policy(rng);
+  algo::CurveWriter curve(out / "curve.csv", resume_step);
+  algo::CheckpointWriter checkpoint(checkpoint_path);
+  algo::ProgressBar progress;
+  algo::NoObserver silent;
+  std::fprintf(stderr, "gcsl: %s, policy %s (%zu parameters), seed %llu, %lld steps%s -> %s\n", env.name(),
+               options.values.at("policy").c_str(), policy.parameters().parameter_count(),
+               static_cast<unsigned long long>(seed), static_cast<long long>(config.total_steps),
+               resuming ? (", resuming at step " + std::to_string(resume_step)).c_str() : "", out.c_str());
+
+  auto train = [&](auto& display) {
+    algo::Observers observers(curve, checkpoint, display);
+    return algo::gcsl::train(env, policy, config, rng, observers, resuming ? checkpoint_path : std::filesystem::path{});
+  };
+  auto summary = options.quiet ? train(silent) : train(progress);
+  summary.seed = seed;
+  summary.policy = options.values.at("policy");
+  gcrl::nn::save_weights(out / "policy.safetensors", policy);
+  if constexpr (requires { policy.target(); }) gcrl::nn::save_weights(out / "target.safetensors", policy.target());
+  write_summary(out / "summary.json", summary, options, resuming);
+  std::printf("final success ratio %.3f, final distance %.4f, %lld steps in %.1f s (%.0f gradient steps/s)\n",
+              summary.final_evaluation.success_ratio, summary.final_evaluation.final_distance,
+              static_cast<long long>(summary.steps), summary.wall_seconds, summary.train_steps_per_second);
+  return 0;
+}
+
+// --policy NAME: a base preset and its options, in any order ("gated+tgt+vr").
+struct PolicyChoice {
+  std::string base;
+  bool target_network = false;
+  bool vicreg = false;
+};
+
+inline PolicyChoice parse_policy(const std::string& name) {
+  static const char* const bases[] = {"mlp", "full-s", "full-l", "constrained", "base", "concat", "film", "gated"};
+  PolicyChoice choice;
+  std::size_t start = 0;
+  bool first = true;
+  while (start <= name.size()) {
+    const auto end = std::min(name.find('+', start), name.size());
+    const std::string part = name.substr(start, end - start);
+    if (first) {
+      choice.base = part;
+      if (std::find(std::begin(bases), std::end(bases), part) == std::end(bases))
+        fail("unknown policy '" + name + "' (base '" + part + "')");
+    } else if (part == "tgt" && !choice.target_network) {
+      choice.target_network = true;
+    } else if (part == "vr" && !choice.vicreg) {
+      choice.vicreg = true;
+    } else {
+      fail("unknown or repeated policy option '+" + part + "' in '" + name + "' (options: +tgt, +vr)");
+    }
+    first = false;
+    start = end + 1;
+  }
+  if (choice.base == "mlp" && choice.vicreg)
+    fail("policy '" + name + "': +vr is for the transformer policies (VICReg acts on their decoded token)");
+  return choice;
+}
+
+template <class Env, class Policy>
+int run_with_target(const Options& options, bool target_network) {
+  if (target_network) return run<Env, gcrl::nn::TargetNetworkPolicy<Policy>>(options);
+  return run<Env, Policy>(options);
+}
+
+template <class Env, template <bool> class Preset>
+int run_transformer(const Options& options, const PolicyChoice& choice) {
+  using gcrl::nn::TransformerPolicy;
+  if (choice.vicreg) return run_with_target<Env, TransformerPolicy<float, Env, Preset<true>>>(options, choice.target_network);
+  return run_with_target<Env, TransformerPolicy<float, Env, Preset<false>>>(options, choice.target_network);
+}
+
+// The one place where a runtime name picks a compile-time type.
+template <class Env>
+int dispatch_policy(const Options& options) {
+  namespace presets = gcrl::nn::presets;
+  const auto choice = parse_policy(options.values.at("policy"));
+  if (choice.base == "mlp")
+    return run_with_target<Env, gcrl::nn::GcslMlpPolicy<float, Env::obs_dim, Env::goal_dim, Env::num_actions>>(
+        options, choice.target_network);
+  if (choice.base == "full-s") return run_transformer<Env, presets::FullS>(options, choice);
+  if (choice.base == "full-l") return run_transformer<Env, presets::FullL>(options, choice);
+  if (choice.base == "constrained") return run_transformer<Env, presets::Constrained>(options, choice);
+  if (choice.base == "base") return run_transformer<Env, presets::Base>(options, choice);
+  if (choice.base == "concat") return run_transformer<Env, presets::Concat>(options, choice);
+  if (choice.base == "film") return run_transformer<Env, presets::Film>(options, choice);
+  return run_transformer<Env, presets::Gated>(options, choice);
+}
+
+// One per environment, each in its own translation unit.
+int run_pointmass_empty(const Options& options);
+int run_pointmass_rooms(const Options& options);
+int run_lunar(const Options& options);
+int run_pusher(const Options& options);
+int run_door(const Options& options);
+
+}  // namespace gcsl_program

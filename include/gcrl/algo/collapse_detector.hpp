@@ -1,0 +1,31 @@
+// Detects a policy that has collapsed to one constant action: nearly every greedy decision
+// picks the same action and the softmax is nearly one-hot. A falling loss can hide this (the
+// policy grows confident on the majority action), so evaluations check it explicitly.
+// A policy that is confident but picks different actions for different goals is healthy.
+#pragma once
+
+#include <cmath>
+
+#include "gcrl/algo/evaluate.hpp"
+
+namespace gcrl::algo {
+
+struct CollapseCriteria {
+  // A goal-reaching policy needs several actions; 95% on one leaves room for a short
+  // straight-line task, where one action can legitimately dominate, without flagging it.
+  double top_action_share = 0.95;
+  // 10% of the uniform entropy log(A): with 9 actions (0.22 nats) the chosen action holds
+  // about 97% of the probability, i.e. the policy no longer hesitates at all.
+  double entropy_fraction = 0.1;
+};
+
+// True when the most frequent action is at least criteria.top_action_share of those taken
+// AND the mean entropy is below criteria.entropy_fraction * log(num_actions). An evaluation
+// with no decisions, or an environment with a single action, never counts as collapsed.
+inline bool collapsed(const EvaluationResult& result, int num_actions, const CollapseCriteria& criteria = {}) {
+  if (num_actions < 2 || result.episodes <= 0 || result.top_action_share <= 0.0) return false;
+  return result.top_action_share >= criteria.top_action_share &&
+         result.action_entropy < criteria.entropy_fraction * std::log(double(num_actions));
+}
+
+}  // namespace gcrl::algo

@@ -1,0 +1,267 @@
+// The transformer GCSL policies: every variant's whole forward pass is gradient-checked in
+// double, the hindsight mask hides exactly what it should, acting from an episode's history
+// gives the training forward's logits, and the TGT wrapper follows its EMA.
+#include <cmath>
+#include <vector>
+
+#include <doctest/doctest.h>
+
+#include "../gradient_check.hpp"
+#include "gcrl/core/random.hpp"
+#include "gcrl/nn/target_network_policy.hpp"
+#include "gcrl/nn/transformer_policy.hpp"
+
+namespace {
+
+using namespace gcrl;
+using namespace gcrl::nn;
+
+// The policy needs only the environment's dimensions.
+struct TinyEnv {
+  static constexpr int obs_dim = 3;
+  static constexpr int goal_dim = 2;
+  static constexpr int num_actions = 4;
+};
+
+// Small and without dropout, so finite differences see one deterministic function.
+using TinyBlocks = TransformerConfig<8, 2, 12, ReLU, 2, 0.0>;
+template <Decoding D, GoalMixing M, bool VicReg, Positional P = Positional::None>
+struct TinyConfig : TransformerPolicyConfig<TinyBlocks, D, M, VicReg, P, 8> {
+  static constexpr int goal_mlp_hidden1 = 10;
+  static constexpr int goal_mlp_hidden2 = 9;
+};
+
+constexpr int horizon = 6;
+
+template <class Policy>
+typename Policy::Batch random_batch(int size, Rng& rng) {
+  typename Policy::Batch batch;
+  batch.resize(size, horizon, Policy::needs_trajectories);
+  for (int b = 0; b < size; ++b) {
+    const int k = static_cast<int>(rng.below(horizon - 1));
+    const int g = k + 1 + static_cast<int>(rng.below(std::uint64_t(horizon - 1 - k)));
+    if (Policy::needs_trajectories) {
+      for (int t = 0; t < horizon; ++t) {
+        for (int i = 0; i < TinyEnv::obs_dim; ++i) batch.trajectories(b * horizon + t, i) = rng.normal();
+        batch.trajectory_actions[std::size_t(b * horizon + t)] = static_cast<int>(rng.below(TinyEnv::num_actions));
+      }
+      batch.current_index[std::size_t(b)] = k;
+      batch.goal_index[std::size_t(b)] = g;
+      batch.observations.row(b) = batch.trajectories.row(b * horizon + k);
+      batch.actions[std::size_t(b)] = batch.trajectory_actions[std::size_t(b * horizon + k)];
+    } else {
+      for (int i = 0; i < TinyEnv::obs_dim; ++i) batch.observations(b, i) = rng.normal();
+      batch.actions[std::size_t(b)] = static_cast<int>(rng.below(TinyEnv::num_actions));
+    }
+    for (int i = 0; i < TinyEnv::goal_dim; ++i) batch.goals(b, i) = rng.normal();
+  }
+  return batch;
+}
+
+// The loss without touching the arena's gradients (what the finite differences evaluate).
+template <class Policy>
+double loss_only(Policy& policy, const typename Policy::Batch& batch) {
+  auto grads = policy.parameters().grads();
+  std::vector<double> saved(grads.begin(), grads.end());
+  const double loss = policy.accumulate_gradients(batch);
+  std::copy(saved.begin(), saved.end(), grads.begin());
+  return loss;
+}
+
+template <class Config>
+void check_variant_gradients() {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(7);
+  Policy policy(rng);
+  const auto batch = random_batch<Policy>(5, rng);
+  policy.parameters().zero_grad();
+  const double loss = policy.accumulate_gradients(batch);
+  CHECK(std::isfinite(loss));
+  CHECK(loss > 0.0);
+  testing::check_arena_gradients(policy.parameters(), [&] { return loss_only(policy, batch); }, 1e-5, 25, 1e-3);
+}
+
+}  // namespace
+
+TEST_CASE("transformer policy: whole-forward gradients of every variant (double)") {
+  SUBCASE("sequence, base") { check_variant_gradients<TinyConfig<Decoding::Sequence, GoalMixing::Base, false>>(); }
+  SUBCASE("sequence, concat") { check_variant_gradients<TinyConfig<Decoding::Sequence, GoalMixing::Concat, false>>(); }
+  SUBCASE("sequence, film") { check_variant_gradients<TinyConfig<Decoding::Sequence, GoalMixing::Film, false>>(); }
+  SUBCASE("sequence, gated") { check_variant_gradients<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>(); }
+  SUBCASE("sequence, gated + VICReg") {
+    check_variant_gradients<TinyConfig<Decoding::Sequence, GoalMixing::Gated, true>>();
+  }
+  SUBCASE("sequence, learned positions") {
+    check_variant_gradients<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false, Positional::Learned>>();
+  }
+  SUBCASE("constrained") { check_variant_gradients<TinyConfig<Decoding::Constrained, GoalMixing::Base, false>>(); }
+  SUBCASE("constrained + VICReg") {
+    check_variant_gradients<TinyConfig<Decoding::Constrained, GoalMixing::Gated, true>>();
+  }
+  SUBCASE("full decoding") { check_variant_gradients<TinyConfig<Decoding::Full, GoalMixing::Base, false>>(); }
+  SUBCASE("full decoding + VICReg + sinusoidal positions") {
+    check_variant_gradients<TinyConfig<Decoding::Full, GoalMixing::Base, true, Positional::Sinusoidal>>();
+  }
+}
+
+namespace {
+// Grouping the batch by length changes how rows are batched, not the function.
+template <class Config>
+void check_grouping_is_exact() {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(9);
+  Policy policy(rng);
+  const auto batch = random_batch<Policy>(7, rng);
+  std::vector<double> losses, reference;
+  for (int group_size : {7, 1, 3}) {
+    policy.set_group_size(group_size);
+    policy.parameters().zero_grad();
+    losses.push_back(policy.accumulate_gradients(batch));
+    auto grads = policy.parameters().grads();
+    if (reference.empty()) {
+      reference.assign(grads.begin(), grads.end());
+      continue;
+    }
+    double worst = 0.0;
+    for (std::size_t i = 0; i < grads.size(); ++i) worst = std::max(worst, std::abs(grads[i] - reference[i]));
+    INFO("group size ", group_size);
+    CHECK(worst < 1e-12);
+    CHECK(losses.back() == doctest::Approx(losses.front()).epsilon(1e-12));
+  }
+}
+}  // namespace
+
+TEST_CASE("transformer policy: training in length groups is exact") {
+  check_grouping_is_exact<TinyConfig<Decoding::Sequence, GoalMixing::Gated, true>>();
+  check_grouping_is_exact<TinyConfig<Decoding::Full, GoalMixing::Base, true>>();
+  check_grouping_is_exact<TinyConfig<Decoding::Constrained, GoalMixing::Film, false>>();
+}
+
+namespace {
+// The loss as a function of one trajectory state: which states the hindsight mask lets in.
+template <class Config>
+std::vector<bool> states_that_matter(int k, int g) {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(3);
+  Policy policy(rng);
+  auto batch = random_batch<Policy>(1, rng);
+  batch.current_index[0] = k;
+  batch.goal_index[0] = g;
+  batch.observations.row(0) = batch.trajectories.row(k);
+  batch.actions[0] = batch.trajectory_actions[std::size_t(k)];
+  const double reference = loss_only(policy, batch);
+  std::vector<bool> matters(horizon);
+  for (int t = 0; t < horizon; ++t) {
+    auto changed = batch;
+    changed.trajectories.row(t).array() += 0.5;
+    if (t == k) changed.observations.row(0) = changed.trajectories.row(k);
+    matters[std::size_t(t)] = std::abs(loss_only(policy, changed) - reference) > 1e-12;
+  }
+  return matters;
+}
+}  // namespace
+
+TEST_CASE("transformer policy: the hindsight mask shows s_0..s_k and hides every later state") {
+  for (int k = 0; k < horizon - 1; ++k) {
+    const auto sequence = states_that_matter<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>(k, horizon - 1);
+    const auto full = states_that_matter<TinyConfig<Decoding::Full, GoalMixing::Base, false>>(k, horizon - 1);
+    for (int t = 0; t < horizon; ++t) {
+      INFO("k = ", k, ", t = ", t);
+      CHECK(sequence[std::size_t(t)] == (t <= k));
+      CHECK(full[std::size_t(t)] == (t <= k));
+    }
+  }
+}
+
+TEST_CASE("transformer policy: full decoding is trained on every action from s_k to the goal state") {
+  using Policy = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Full, GoalMixing::Base, false>>;
+  Rng rng(5);
+  Policy policy(rng);
+  auto batch = random_batch<Policy>(1, rng);
+  batch.current_index[0] = 1;
+  batch.goal_index[0] = 4;
+  const double reference = loss_only(policy, batch);
+  for (int t = 0; t < horizon; ++t) {
+    auto changed = batch;
+    auto& action = changed.trajectory_actions[std::size_t(t)];
+    action = (action + 1) % TinyEnv::num_actions;
+    INFO("t = ", t);
+    CHECK((std::abs(loss_only(policy, changed) - reference) > 1e-12) == (t >= 1 && t < 4));
+  }
+}
+
+namespace {
+// Acting after s_0..s_k gives the logits the training forward computes for t_s = k.
+template <class Config>
+void check_acting_matches_training() {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(11);
+  Policy policy(rng);
+  auto batch = random_batch<Policy>(1, rng);
+  for (int k = 0; k < horizon - 1; ++k) {
+    batch.current_index[0] = k;
+    batch.goal_index[0] = k + 1;
+    batch.observations.row(0) = batch.trajectories.row(k);
+    loss_only(policy, batch);
+    const auto trained = policy.decoded_tokens();
+    // The training logits, from the decoded token of its first decoded action.
+    RowVec<double, TinyEnv::num_actions> expected =
+        trained.row(0) * policy.action_head.weight.transpose() + policy.action_head.bias;
+    policy.reset_episode();
+    RowVec<double, TinyEnv::num_actions> acted;
+    for (int t = 0; t <= k; ++t) acted = policy.logits(batch.trajectories.row(t), batch.goals.row(0));
+    INFO("k = ", k);
+    CHECK((acted - expected).cwiseAbs().maxCoeff() < 1e-10);
+  }
+}
+}  // namespace
+
+TEST_CASE("transformer policy: acting from the episode's history equals the training forward") {
+  check_acting_matches_training<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>();
+  check_acting_matches_training<TinyConfig<Decoding::Sequence, GoalMixing::Film, true, Positional::Learned>>();
+  check_acting_matches_training<TinyConfig<Decoding::Full, GoalMixing::Base, false>>();
+}
+
+TEST_CASE("transformer policy: the history keeps the last MaxHistory observations") {
+  using Policy = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Base, false>>;
+  Rng rng(2);
+  Policy policy(rng);
+  const RowVec<double, 2> goal(0.3, -0.2);
+  std::vector<RowVec<double, 3>> observations;
+  for (int t = 0; t < 12; ++t) observations.push_back(RowVec<double, 3>::Random());
+  // After 12 steps with a history of 8, the logits are those of the last 8 observations alone.
+  RowVec<double, 4> long_run, short_run;
+  for (const auto& observation : observations) long_run = policy.logits(observation, goal);
+  policy.reset_episode();
+  for (int t = 4; t < 12; ++t) short_run = policy.logits(observations[std::size_t(t)], goal);
+  CHECK((long_run - short_run).cwiseAbs().maxCoeff() < 1e-12);
+}
+
+TEST_CASE("transformer policy: a horizon longer than the history is refused") {
+  using Policy = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Base, false>>;
+  Rng rng(1);
+  Policy policy(rng);
+  typename Policy::Batch batch;
+  batch.resize(2, 9, true);
+  CHECK_THROWS_WITH_AS(policy.accumulate_gradients(batch), doctest::Contains("at most 8"), gcrl::Error);
+}
+
+TEST_CASE("target network policy: acts with the EMA of the online weights") {
+  using Inner = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>;
+  Rng rng(4);
+  TargetNetworkPolicy<Inner> policy(rng);
+  auto online = policy.parameters().values();
+  auto target = policy.target_parameters().values();
+  CHECK(std::equal(online.begin(), online.end(), target.begin()));
+  std::vector<double> before(target.begin(), target.end());
+  for (auto& value : online) value += 1.0;
+  policy.after_optimizer_step();
+  for (std::size_t i = 0; i < target.size(); ++i) CHECK(target[i] == doctest::Approx(before[i] + 0.01));
+  // Acting uses the target: the online copy's history stays empty.
+  const RowVec<double, 3> observation(0.1, 0.2, 0.3);
+  const RowVec<double, 2> goal(1.0, 0.0);
+  const auto acted = policy.logits(observation, goal);
+  policy.target().reset_episode();
+  const auto direct = policy.target().logits(observation, goal);
+  CHECK((acted - direct).cwiseAbs().maxCoeff() == 0.0);
+}
