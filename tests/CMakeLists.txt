@@ -24,7 +24,8 @@ gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.c
 
 # Its own binary: EIGEN_RUNTIME_NO_MALLOC and the counting operator new must cover every TU in it.
 gcrl_test_binary(test_no_allocation nn/counting_allocator.cpp nn/test_no_allocation.cpp
-                 nn/test_no_allocation_blocks.cpp nn/test_no_allocation_fusion.cpp)
+                 nn/test_no_allocation_blocks.cpp nn/test_no_allocation_fusion.cpp
+                 nn/test_no_allocation_policy.cpp)
 target_compile_definitions(test_no_allocation PRIVATE EIGEN_RUNTIME_NO_MALLOC)
 
 if(GCRL_BUILD_EXAMPLES)

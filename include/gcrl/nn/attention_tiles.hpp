@@ -354,24 +354,36 @@ S mask_row_max(S* row, int cols, int end, const std::uint8_t* padding, const std
 
 // ---- dropout bits ------------------------------------------------------------------------
 
-// Attention dropout: a counter-based keep/drop bit (splitmix64 of the seed and the weight's
-// position), so the same bits come back in the backward and in any tiling.
+// Attention dropout: a counter-based keep/drop bit of the seed and the weight's position, so the
+// same bits come back in the backward and in any tiling. The hash is 32-bit (Wellons'
+// lowbias32 over the position's low word plus a key of the seed and its high word), so sixteen
+// weights go through one vector of multiplies.
 struct DropoutBits {
   std::uint64_t seed = 0;
-  std::uint64_t threshold = 0;  // keep when the hash's high 32 bits are ≥ threshold
+  std::uint32_t threshold = 0;  // keep when the hash is ≥ threshold
   double scale = 1.0;           // 1/(1 − p)
   bool active = false;
 
   DropoutBits(double probability, std::uint64_t seed_)
-      : seed(seed_), threshold(static_cast<std::uint64_t>(probability * 4294967296.0 + 0.5)),
+      : seed(seed_),
+        threshold(static_cast<std::uint32_t>(std::min(probability * 4294967296.0 + 0.5, 4294967295.0))),
         scale(probability < 1.0 ? 1.0 / (1.0 - probability) : 0.0), active(probability > 0.0) {}
 
+  static constexpr std::uint32_t mix(std::uint32_t x) noexcept {
+    x ^= x >> 16;
+    x *= 0x7feb352dU;
+    x ^= x >> 15;
+    x *= 0x846ca68bU;
+    x ^= x >> 16;
+    return x;
+  }
+  // The key of the positions whose high word (after the +1 below) is `high`.
+  std::uint32_t key(std::uint64_t high) const noexcept {
+    return mix(std::uint32_t(seed) ^ mix(std::uint32_t(seed >> 32) + std::uint32_t(high) + 0x9e3779b9U));
+  }
   bool keep(std::uint64_t position) const noexcept {
-    std::uint64_t z = seed + (position + 1) * 0x9e3779b97f4a7c15ULL;
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-    z ^= z >> 31;
-    return (z >> 32) >= threshold;
+    const std::uint64_t p = position + 1;
+    return mix(std::uint32_t(p) + key(p >> 32)) >= threshold;
   }
   // out[r, c] = in[r, c] · (kept ? scale : 0) for the tile at query i0, key j0 of item `item`
   // (out may be in). columns, when not null, holds the original key position of each column
@@ -385,32 +397,34 @@ struct DropoutBits {
       const S* src = in + Index(r) * ldi;
       S* dst = out + Index(r) * ldo;
       int c = 0;
-#if defined(__AVX512F__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
-      // The same hash, eight keys at a time (the scalar loop was a seventh of a GCSL step).
+#if defined(__AVX512F__)
+      // Every key of the row shares the high word: sixteen at a time, the tail masked.
       if constexpr (std::is_same_v<S, float>) {
-        const __m512i lanes = _mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0);
-        const __m512i golden = _mm512_set1_epi64(std::int64_t(0x9e3779b97f4a7c15ULL));
-        const __m512i mix1 = _mm512_set1_epi64(std::int64_t(0xbf58476d1ce4e5b9ULL));
-        const __m512i mix2 = _mm512_set1_epi64(std::int64_t(0x94d049bb133111ebULL));
-        const __m512i seeds = _mm512_set1_epi64(std::int64_t(seed));
-        const __m512i limit = _mm512_set1_epi64(std::int64_t(threshold));
-        const __m256 kept8 = _mm256_set1_ps(kept);
-        for (; c + 8 <= cols; c += 8) {
-          const __m512i key = columns != nullptr ? _mm512_cvttps_epu64(_mm256_loadu_ps(columns + c))
-                                                 : _mm512_add_epi64(_mm512_set1_epi64(std::int64_t(j0 + c)), lanes);
-          const __m512i position = _mm512_add_epi64(key, _mm512_set1_epi64(std::int64_t(row + 1)));
-          __m512i z = _mm512_add_epi64(seeds, _mm512_mullo_epi64(position, golden));
-          z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 30)), mix1);
-          z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 27)), mix2);
-          z = _mm512_xor_si512(z, _mm512_srli_epi64(z, 31));
-          const __mmask8 keep_mask = _mm512_cmpge_epu64_mask(_mm512_srli_epi64(z, 32), limit);
-          _mm256_storeu_ps(dst + c, _mm256_maskz_mul_ps(keep_mask, _mm256_loadu_ps(src + c), kept8));
+        if (((row + 1) >> 32) == ((row + 1 + std::uint64_t(tk)) >> 32)) {
+          const __m512i lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+          const __m512i base = _mm512_set1_epi32(int(std::uint32_t(row + 1) + key((row + 1) >> 32)));
+          const __m512i m1 = _mm512_set1_epi32(int(0x7feb352dU)), m2 = _mm512_set1_epi32(int(0x846ca68bU));
+          const __m512i limit = _mm512_set1_epi32(int(threshold));
+          const __m512 kept16 = _mm512_set1_ps(kept);
+          for (; c < cols; c += 16) {
+            const __mmask16 valid = cols - c >= 16 ? __mmask16(0xFFFF) : __mmask16((1U << (cols - c)) - 1U);
+            const __m512i k = columns != nullptr
+                                  ? _mm512_cvttps_epu32(_mm512_maskz_loadu_ps(valid, columns + c))
+                                  : _mm512_add_epi32(_mm512_set1_epi32(j0 + c), lanes);
+            __m512i x = _mm512_add_epi32(k, base);
+            x = _mm512_mullo_epi32(_mm512_xor_si512(x, _mm512_srli_epi32(x, 16)), m1);
+            x = _mm512_mullo_epi32(_mm512_xor_si512(x, _mm512_srli_epi32(x, 15)), m2);
+            x = _mm512_xor_si512(x, _mm512_srli_epi32(x, 16));
+            const __mmask16 keep_mask = _mm512_cmpge_epu32_mask(x, limit);
+            _mm512_mask_storeu_ps(dst + c, valid,
+                                  _mm512_maskz_mul_ps(keep_mask, _mm512_maskz_loadu_ps(valid, src + c), kept16));
+          }
         }
       }
 #endif
       for (; c < cols; ++c) {
-        const std::uint64_t key = columns != nullptr ? std::uint64_t(columns[c]) : std::uint64_t(j0 + c);
-        dst[c] = keep(row + key) ? src[c] * kept : S(0);
+        const std::uint64_t key_position = columns != nullptr ? std::uint64_t(columns[c]) : std::uint64_t(j0 + c);
+        dst[c] = keep(row + key_position) ? src[c] * kept : S(0);
       }
     }
   }

@@ -135,8 +135,7 @@ class TransformerPolicy {
   struct Workspace {
     int batch = 0;
     int slots = 0;                              // T: slots per sequence
-    Rows<S, obs_dim + goal_dim> goal_input;     // B × (obs + goal)
-    typename GoalMlp::Workspace goal_mlp;
+    Rows<S, d_model> goal_token;                // B × D: MLP_g's output for these sequences
     Rows<S, obs_dim> states;                    // (B·T) × obs: s_j at its slot, zero elsewhere
     Rows<S, d_model> embedded;                  // (B·T) × D: state embeddings with positions
     typename Fusion::Workspace fusion;
@@ -152,6 +151,13 @@ class TransformerPolicy {
     Rows<S, d_model> decoded;                   // N × D: the decoded tokens
     Rows<S, num_actions> logits;                // acting: 1 × A
     Rows<S, d_model> d_decoded, d_queries, d_memory, d_embedded, d_goal_token, d_goal_fusion;
+  };
+
+  // MLP_g over a whole batch (one product for all groups: its 400 × 300 weights dominate).
+  struct GoalWorkspace {
+    Rows<S, obs_dim + goal_dim> input;          // B × (obs + goal), in the groups' order
+    typename GoalMlp::Workspace mlp;
+    Rows<S, d_model> d_goal_token;              // B × D
   };
 
   // The batch-level part of a training step: every group's decoded tokens, the head and losses.
@@ -232,6 +238,14 @@ class TransformerPolicy {
     if (int(train_.size()) < groups) train_.resize(std::size_t(groups));
 
     set_training(true);
+    auto& goal = train_goal_;
+    goal.input.resize(size, obs_dim + goal_dim);
+    for (int i = 0; i < size; ++i) {
+      const int b = order_[std::size_t(i)];
+      goal.input.row(i).template head<obs_dim>() = batch.observations.row(b);
+      goal.input.row(i).template tail<goal_dim>() = batch.goals.row(b);
+    }
+    const auto& goal_tokens = goal_mlp.forward(goal.input, goal.mlp);
     auto& loss = loss_;
     loss.targets.clear();
     int decoded = 0;
@@ -239,10 +253,9 @@ class TransformerPolicy {
       auto& ws = train_[std::size_t(group)];
       const int first = group * group_size_, count = std::min(group_size_, size - first);
       begin(ws, count, visible_[std::size_t(order_[std::size_t(first)])]);
+      ws.goal_token = goal_tokens.middleRows(first, count);
       for (int i = 0; i < count; ++i) {
         const int b = order_[std::size_t(first + i)];
-        ws.goal_input.row(i).template head<obs_dim>() = batch.observations.row(b);
-        ws.goal_input.row(i).template tail<goal_dim>() = batch.goals.row(b);
         if constexpr (constrained) {
           place_sequence(ws, i, batch.observations, b, 1, 1, &batch.actions[std::size_t(b)]);
         } else {
@@ -264,12 +277,15 @@ class TransformerPolicy {
       row += int(part.rows());
     }
     const S value = loss_and_gradient(loss);
+    goal.d_goal_token.resize(size, d_model);
     for (int group = 0, row = 0; group < groups; ++group) {
       auto& ws = train_[std::size_t(group)];
       ws.d_decoded = loss.d_decoded.middleRows(row, ws.decoded.rows());
       row += int(ws.decoded.rows());
       backward(ws);
+      goal.d_goal_token.middleRows(group * group_size_, ws.batch) = ws.d_goal_token;
     }
+    goal_mlp.backward(goal.input, goal.d_goal_token, goal.mlp, nullptr);
     return value;
   }
 
@@ -289,8 +305,10 @@ class TransformerPolicy {
 
     auto& ws = act_;
     begin(ws, 1, max_slots);
-    for (int i = 0; i < obs_dim; ++i) ws.goal_input(0, i) = S(observation[i]);
-    for (int i = 0; i < goal_dim; ++i) ws.goal_input(0, obs_dim + i) = S(goal[i]);
+    act_goal_.input.resize(1, obs_dim + goal_dim);
+    for (int i = 0; i < obs_dim; ++i) act_goal_.input(0, i) = S(observation[i]);
+    for (int i = 0; i < goal_dim; ++i) act_goal_.input(0, obs_dim + i) = S(goal[i]);
+    ws.goal_token = goal_mlp.forward(act_goal_.input, act_goal_.mlp);
     if constexpr (constrained)
       place_sequence(ws, 0, history_, history_count_ - 1, 1, 1, nullptr);
     else
@@ -344,7 +362,6 @@ class TransformerPolicy {
   static void begin(Workspace& ws, int batch, int slots) {
     ws.batch = batch;
     ws.slots = slots;
-    ws.goal_input.resize(batch, obs_dim + goal_dim);
     ws.states.setZero(Eigen::Index(batch) * slots, obs_dim);
     ws.lengths.resize(std::size_t(batch));
     ws.goal_slot.resize(std::size_t(batch));
@@ -381,7 +398,7 @@ class TransformerPolicy {
 
   void forward(Workspace& ws) {
     const int batch = ws.batch, slots = ws.slots;
-    const auto& goal_token = goal_mlp.forward(ws.goal_input, ws.goal_mlp);
+    const auto& goal_token = ws.goal_token;
     state_embedding.forward(ws.states, ws.embedded);
     positions.forward(ws.embedded, batch);
     fusion.forward(ws.embedded, goal_token, batch, slots, ws.tokens, ws.fusion);
@@ -419,7 +436,8 @@ class TransformerPolicy {
     return loss;
   }
 
-  // After forward(ws), with dLoss/d decoded in ws.d_decoded: every parameter gradient.
+  // After forward(ws), with dLoss/d decoded in ws.d_decoded: every parameter gradient but
+  // MLP_g's, whose output gradient it leaves in ws.d_goal_token.
   void backward(Workspace& ws) {
     const int batch = ws.batch, slots = ws.slots;
     // Back through the transformer to the encoder's input tokens (into d_memory).
@@ -446,20 +464,21 @@ class TransformerPolicy {
       ws.d_goal_token.row(b) = ws.d_memory.row(row);
       ws.d_memory.row(row).setZero();
     }
-    fusion.backward(ws.embedded, ws.goal_mlp.output(), ws.d_memory, ws.fusion, &ws.d_embedded, &ws.d_goal_fusion);
+    fusion.backward(ws.embedded, ws.goal_token, ws.d_memory, ws.fusion, &ws.d_embedded, &ws.d_goal_fusion);
     ws.d_goal_token += ws.d_goal_fusion;
     positions.backward(ws.d_embedded, batch);
     state_embedding.backward(ws.states, ws.d_embedded, nullptr);
-    goal_mlp.backward(ws.goal_input, ws.d_goal_token, ws.goal_mlp, nullptr);
   }
 
   static const Rows<S, d_model>& encoder_output(const Workspace& ws) { return ws.encoder.output; }
 
   std::vector<Workspace> train_;  // one per length group
+  GoalWorkspace train_goal_;
   LossWorkspace loss_;
   std::vector<int> order_, visible_;
   int group_size_ = default_group_size;
   Workspace act_;
+  GoalWorkspace act_goal_;
   Rows<S, obs_dim> history_;
   int history_count_ = 0;
   Logits last_logits_;
