@@ -10,26 +10,15 @@
 #include "gcrl/core/random.hpp"
 #include "gcrl/nn/target_network_policy.hpp"
 #include "gcrl/nn/transformer_policy.hpp"
+#include "tiny_policy.hpp"
 
 namespace {
 
 using namespace gcrl;
 using namespace gcrl::nn;
 
-// The policy needs only the environment's dimensions.
-struct TinyEnv {
-  static constexpr int obs_dim = 3;
-  static constexpr int goal_dim = 2;
-  static constexpr int num_actions = 4;
-};
-
-// Small and without dropout, so finite differences see one deterministic function.
-using TinyBlocks = TransformerConfig<8, 2, 12, ReLU, 2, 0.0>;
-template <Decoding D, GoalMixing M, bool VicReg, Positional P = Positional::None>
-struct TinyConfig : TransformerPolicyConfig<TinyBlocks, D, M, VicReg, P, 8> {
-  static constexpr int goal_mlp_hidden1 = 10;
-  static constexpr int goal_mlp_hidden2 = 9;
-};
+using testing::TinyConfig;
+using testing::TinyEnv;
 
 constexpr int horizon = 6;
 

@@ -18,25 +18,15 @@
 #include "gcrl/core/safetensors.hpp"
 #include "gcrl/nn/checkpoint.hpp"
 #include "gcrl/nn/transformer_policy.hpp"
+#include "tiny_policy.hpp"
 
 namespace {
 
 using namespace gcrl;
 using namespace gcrl::nn;
 
-// The same environment and sizes as test_transformer_policy.cpp.
-struct TinyEnv {
-  static constexpr int obs_dim = 3;
-  static constexpr int goal_dim = 2;
-  static constexpr int num_actions = 4;
-};
-
-using TinyBlocks = TransformerConfig<8, 2, 12, ReLU, 2, 0.0>;
-template <Decoding D, GoalMixing M, bool VicReg, Positional P = Positional::None>
-struct TinyConfig : TransformerPolicyConfig<TinyBlocks, D, M, VicReg, P, 8> {
-  static constexpr int goal_mlp_hidden1 = 10;
-  static constexpr int goal_mlp_hidden2 = 9;
-};
+using testing::TinyConfig;
+using testing::TinyEnv;
 
 // Worst |a − e| relative to max(|e|, a tenth of the tensor's largest |e|) (entries that are zero in exact
 // arithmetic, such as the gradient of an attention key bias, are judged at the tensor's scale).
