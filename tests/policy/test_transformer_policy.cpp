@@ -235,6 +235,19 @@ TEST_CASE("transformer policy: a horizon longer than the history is refused") {
   CHECK_THROWS_WITH_AS(policy.accumulate_gradients(batch), doctest::Contains("at most 8"), gcrl::Error);
 }
 
+TEST_CASE("transformer policy: a sample whose indices do not fit its trajectory is refused") {
+  using Policy = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Base, false>>;
+  Rng rng(1);
+  Policy policy(rng);
+  auto batch = random_batch<Policy>(3, rng);
+  batch.current_index[1] = 4;
+  batch.goal_index[1] = 4;
+  CHECK_THROWS_WITH_AS(policy.accumulate_gradients(batch), doctest::Contains("sample 1 has t_s = 4, t_g = 4"),
+                       gcrl::Error);
+  batch.goal_index[1] = horizon;
+  CHECK_THROWS_WITH_AS(policy.accumulate_gradients(batch), doctest::Contains("t_g < 6"), gcrl::Error);
+}
+
 TEST_CASE("target network policy: acts with the EMA of the online weights") {
   using Inner = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>;
   Rng rng(4);

@@ -227,6 +227,13 @@ class TransformerPolicy {
     order_.resize(std::size_t(size));
     visible_.resize(std::size_t(size));
     for (int b = 0; b < size; ++b) {
+      if constexpr (needs_trajectories) {
+        const int k = batch.current_index[std::size_t(b)], g = batch.goal_index[std::size_t(b)];
+        if (k < 0 || k >= g || g >= batch.horizon)
+          throw Error("transformer policy: sample " + std::to_string(b) + " has t_s = " + std::to_string(k) +
+                      ", t_g = " + std::to_string(g) + "; they need 0 <= t_s < t_g < " +
+                      std::to_string(batch.horizon));
+      }
       order_[std::size_t(b)] = b;
       visible_[std::size_t(b)] = constrained ? 2
                                  : full      ? batch.goal_index[std::size_t(b)] + 2
