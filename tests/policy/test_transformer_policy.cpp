@@ -207,7 +207,7 @@ void check_acting_matches_training() {
 
 TEST_CASE("transformer policy: acting from the episode's history equals the training forward") {
   check_acting_matches_training<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>();
-  check_acting_matches_training<TinyConfig<Decoding::Sequence, GoalMixing::Film, true, Positional::Learned>>();
+  check_acting_matches_training<TinyConfig<Decoding::Sequence, GoalMixing::Film, false, Positional::Learned>>();
   check_acting_matches_training<TinyConfig<Decoding::Full, GoalMixing::Base, false>>();
 }
 
@@ -246,6 +246,14 @@ TEST_CASE("transformer policy: a sample whose indices do not fit its trajectory 
                        gcrl::Error);
   batch.goal_index[1] = horizon;
   CHECK_THROWS_WITH_AS(policy.accumulate_gradients(batch), doctest::Contains("t_g < 6"), gcrl::Error);
+}
+
+TEST_CASE("transformer policy: VICReg refuses a batch of one") {
+  using Policy = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Gated, true>>;
+  Rng rng(6);
+  Policy policy(rng);
+  const auto batch = random_batch<Policy>(1, rng);
+  CHECK_THROWS_WITH_AS(policy.accumulate_gradients(batch), doctest::Contains("at least 2"), gcrl::Error);
 }
 
 TEST_CASE("target network policy: acts with the EMA of the online weights") {

@@ -429,6 +429,8 @@ class TransformerPolicy {
     action_head.forward(ws.decoded, ws.logits);
     S loss = softmax_cross_entropy<S, num_actions>(ws.logits, ws.targets, ws.d_logits);
     if constexpr (vicreg) {
+      if (ws.decoded.rows() < 2)
+        throw Error("transformer policy: VICReg needs at least 2 decoded tokens per batch (its variance is unbiased)");
       constexpr double ce_weight = 10.0;  // the report's λ (μ = 10, ν = 1 are VicRegConfig's defaults)
       ws.d_logits *= S(ce_weight);
       const auto& z = expander.forward(ws.decoded, ws.expander);
