@@ -429,8 +429,6 @@ class TransformerPolicy {
     action_head.forward(ws.decoded, ws.logits);
     S loss = softmax_cross_entropy<S, num_actions>(ws.logits, ws.targets, ws.d_logits);
     if constexpr (vicreg) {
-      if (ws.decoded.rows() < 2)
-        throw Error("transformer policy: VICReg needs at least 2 decoded tokens per batch (its variance is unbiased)");
       constexpr double ce_weight = 10.0;  // the report's λ (μ = 10, ν = 1 are VicRegConfig's defaults)
       ws.d_logits *= S(ce_weight);
       const auto& z = expander.forward(ws.decoded, ws.expander);
@@ -461,7 +459,7 @@ class TransformerPolicy {
         ws.d_memory.row(ws.decoded_rows[n]).setZero();
       }
     } else {
-      decoder.backward(ws.queries, encoder_output(ws), ws.d_decoded, ws.decoder, &ws.d_queries, &ws.d_memory);
+      decoder.backward(ws.queries, ws.encoder.output, ws.d_decoded, ws.decoder, &ws.d_queries, &ws.d_memory);
       query.weight_grad.row(0) += ws.d_queries.colwise().sum();
       encoder.backward(ws.tokens, ws.d_memory, ws.encoder, &ws.d_memory);
     }
@@ -478,8 +476,6 @@ class TransformerPolicy {
     positions.backward(ws.d_embedded, batch);
     state_embedding.backward(ws.states, ws.d_embedded, nullptr);
   }
-
-  static const Rows<S, d_model>& encoder_output(const Workspace& ws) { return ws.encoder.output; }
 
   std::vector<Workspace> train_;  // one per length group
   GoalWorkspace train_goal_;

@@ -17,7 +17,9 @@
 
 #include <cassert>
 #include <cmath>
+#include <string>
 
+#include "gcrl/core/error.hpp"
 #include "gcrl/core/tensor.hpp"
 #include "gcrl/nn/activations.hpp"
 #include "gcrl/nn/gemm.hpp"
@@ -47,7 +49,9 @@ struct VicRegWorkspace {
 namespace detail {
 template <class S, int D>
 void vicreg_centre(const Rows<S, D>& z, VicRegWorkspace<S, D>& ws) {
-  assert(z.rows() >= 2 && "VICReg needs a batch of at least two rows (unbiased variance)");
+  if (z.rows() < 2)
+    throw Error("VICReg needs a batch of at least 2 rows (its variance is unbiased), got " +
+                std::to_string(z.rows()));
   ws.mean = z.colwise().sum() / S(z.rows());
   ws.centred.resize(z.rows(), D);
   ws.centred = z.rowwise() - ws.mean;
