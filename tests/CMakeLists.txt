@@ -7,15 +7,17 @@ function(gcrl_test_binary name)
   add_test(NAME ${name} COMMAND ${name})
 endfunction()
 
-gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_checkpoint.cpp nn/test_gemm.cpp
+gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_gemm.cpp
                  nn/test_golden_pytorch.cpp nn/test_vicreg.cpp nn/test_fusion.cpp nn/test_lr_schedule.cpp
                  nn/test_attention.cpp nn/test_transformer_layers.cpp nn/test_transformer_blocks.cpp
                  nn/test_gated_fusion.cpp)
 target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_core core/test_core.cpp)
+# Reading and writing files (checkpoints), where malformed input meets the parsers.
+gcrl_test_binary(test_io nn/test_checkpoint.cpp)
 gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp
                  env/test_lunar_lander.cpp env/test_pusher.cpp env/test_door.cpp
-                 env/test_grid_world.cpp)
+                 env/test_grid_world.cpp env/test_locomotion.cpp)
 gcrl_test_binary(test_policy policy/test_transformer_policy.cpp policy/test_transformer_gcsl.cpp
                  policy/test_transformer_policy_golden.cpp)
 target_compile_definitions(test_policy PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
@@ -27,6 +29,11 @@ gcrl_test_binary(test_no_allocation nn/counting_allocator.cpp nn/test_no_allocat
                  nn/test_no_allocation_blocks.cpp nn/test_no_allocation_fusion.cpp
                  nn/test_no_allocation_policy.cpp)
 target_compile_definitions(test_no_allocation PRIVATE EIGEN_RUNTIME_NO_MALLOC)
+
+# The suites CI also runs under the sanitizers (GCRL_SANITIZE=1 scripts/test): the parsers,
+# the arena and the environments' C libraries, cheap to compile instrumented. The nn and
+# policy suites compile about three times slower instrumented; GCRL_SANITIZE=full runs them all.
+set_tests_properties(test_core test_io test_env PROPERTIES LABELS sanitized)
 
 if(GCRL_BUILD_EXAMPLES)
   add_test(NAME test_gcsl_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_gcsl_cli.sh $<TARGET_FILE:gcsl>)
