@@ -22,7 +22,7 @@ gcrl_test_binary(test_policy policy/test_transformer_policy.cpp policy/test_tran
                  policy/test_transformer_policy_golden.cpp)
 target_compile_definitions(test_policy PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp
-                 algo/test_ppo.cpp algo/test_intrinsic.cpp algo/test_collapse.cpp)
+                 algo/test_ppo.cpp algo/test_intrinsic.cpp algo/test_collapse.cpp algo/test_sac.cpp)
 
 # Its own binary: EIGEN_RUNTIME_NO_MALLOC and the counting operator new must cover every TU in it.
 gcrl_test_binary(test_no_allocation nn/counting_allocator.cpp nn/test_no_allocation.cpp
