@@ -7,6 +7,7 @@ option(GCRL_BUILD_EXAMPLES "Build the example programs (gcsl, ...)" ${PROJECT_IS
 option(GCRL_BUILD_BENCHMARKS "Build the Google Benchmark microbenchmarks" ${PROJECT_IS_TOP_LEVEL})
 option(GCRL_NATIVE "Compile the project's own programs for this processor (-march=native)" ON)
 option(GCRL_SANITIZE "Build the project's own programs with AddressSanitizer + UBSan" OFF)
+option(GCRL_WITH_HDF5 "Build the gcrl::hdf5 component: offline datasets in D4RL's HDF5 layout (libhdf5-dev)" ON)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -40,6 +41,19 @@ write_basic_package_version_file(${PROJECT_BINARY_DIR}/gcrlConfigVersion.cmake
   COMPATIBILITY SameMinorVersion)
 install(FILES ${PROJECT_BINARY_DIR}/gcrlConfig.cmake ${PROJECT_BINARY_DIR}/gcrlConfigVersion.cmake
   DESTINATION ${gcrl_cmake_dir})
+
+# ---- optional component gcrl::hdf5: gcrl/data/d4rl_hdf5.hpp (HDF5's C API) ----------
+# Its own export set, so find_package(gcrl) without COMPONENTS hdf5 never looks for HDF5.
+if(GCRL_WITH_HDF5)
+  enable_language(C)  # CMake's FindHDF5 compiles a C test program
+  find_package(HDF5 REQUIRED COMPONENTS C)
+  add_library(gcrl_hdf5 INTERFACE)
+  add_library(gcrl::hdf5 ALIAS gcrl_hdf5)
+  set_target_properties(gcrl_hdf5 PROPERTIES EXPORT_NAME hdf5)
+  target_link_libraries(gcrl_hdf5 INTERFACE gcrl HDF5::HDF5)
+  install(TARGETS gcrl_hdf5 EXPORT gcrlHdf5Targets)
+  install(EXPORT gcrlHdf5Targets NAMESPACE gcrl:: DESTINATION ${gcrl_cmake_dir})
+endif()
 
 # ---- the project's own programs: warnings are errors ------------------------------
 add_library(gcrl_project_options INTERFACE)

@@ -24,6 +24,15 @@ target_compile_definitions(test_policy PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT
 gcrl_test_binary(test_algo algo/test_buffer_and_relabelling.cpp algo/test_gcsl.cpp
                  algo/test_ppo.cpp algo/test_intrinsic.cpp algo/test_collapse.cpp algo/test_sac.cpp)
 
+# Offline datasets: the dataset type and normalised scores always; the D4RL HDF5 files with
+# the gcrl::hdf5 component (GCRL_WITH_HDF5), where malformed files meet the reader.
+gcrl_test_binary(test_data data/test_datasets.cpp)
+target_compile_definitions(test_data PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
+if(GCRL_WITH_HDF5)
+  target_link_libraries(test_data PRIVATE gcrl::hdf5)
+  target_compile_definitions(test_data PRIVATE GCRL_TEST_HDF5=1)
+endif()
+
 # Its own binary: EIGEN_RUNTIME_NO_MALLOC and the counting operator new must cover every TU in it.
 gcrl_test_binary(test_no_allocation nn/counting_allocator.cpp nn/test_no_allocation.cpp
                  nn/test_no_allocation_blocks.cpp nn/test_no_allocation_fusion.cpp
@@ -33,7 +42,7 @@ target_compile_definitions(test_no_allocation PRIVATE EIGEN_RUNTIME_NO_MALLOC)
 # The suites CI also runs under the sanitizers (GCRL_SANITIZE=1 scripts/test): the parsers,
 # the arena and the environments' C libraries, cheap to compile instrumented. The nn and
 # policy suites compile about three times slower instrumented; GCRL_SANITIZE=full runs them all.
-set_tests_properties(test_core test_io test_env PROPERTIES LABELS sanitized)
+set_tests_properties(test_core test_io test_env test_data PROPERTIES LABELS sanitized)
 
 if(GCRL_BUILD_EXAMPLES)
   add_test(NAME test_gcsl_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_gcsl_cli.sh $<TARGET_FILE:gcsl>)
