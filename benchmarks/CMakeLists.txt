@@ -1,7 +1,14 @@
 find_package(benchmark REQUIRED)
 
+# scripts/test leaves the benchmarks out of `all` (GCRL_BENCHMARKS_IN_ALL=OFF) and only
+# compiles them with -fsyntax-only: built at -O3 they would take two of CI's fifteen minutes.
+option(GCRL_BENCHMARKS_IN_ALL "Build the benchmarks with the default target" ON)
 function(gcrl_benchmark name)
-  add_executable(${name} ${ARGN})
+  if(GCRL_BENCHMARKS_IN_ALL)
+    add_executable(${name} ${ARGN})
+  else()
+    add_executable(${name} EXCLUDE_FROM_ALL ${ARGN})
+  endif()
   target_link_libraries(${name} PRIVATE gcrl::gcrl gcrl_project_options benchmark::benchmark_main)
 endfunction()
 

@@ -39,13 +39,19 @@ gcrl_test_binary(test_no_allocation nn/counting_allocator.cpp nn/test_no_allocat
                  nn/test_no_allocation_policy.cpp)
 target_compile_definitions(test_no_allocation PRIVATE EIGEN_RUNTIME_NO_MALLOC)
 
-# The suites CI also runs under the sanitizers (GCRL_SANITIZE=1 scripts/test): the parsers,
-# the arena and the environments' C libraries, cheap to compile instrumented. The nn and
-# policy suites compile about three times slower instrumented; GCRL_SANITIZE=full runs them all.
-set_tests_properties(test_core test_io test_env test_data PROPERTIES LABELS sanitized)
+# The suites CI also runs under the sanitizers (GCRL_SANITIZE=1 scripts/test): the arena and
+# the file parsers (checkpoints, datasets), cheap to compile instrumented. The other suites
+# compile about three times slower instrumented than in Release, two minutes and more of CI's
+# fifteen for the environments alone; GCRL_SANITIZE=full runs them all.
+set_tests_properties(test_core test_io test_data PROPERTIES LABELS sanitized)
 
 if(GCRL_BUILD_EXAMPLES)
   add_test(NAME test_gcsl_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_gcsl_cli.sh $<TARGET_FILE:gcsl>)
+  add_test(NAME test_sac_cli COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_sac_cli.sh $<TARGET_FILE:sac>)
+  if(TARGET make_dataset)
+    add_test(NAME test_make_dataset_cli
+             COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_make_dataset_cli.sh $<TARGET_FILE:make_dataset>)
+  endif()
   add_test(NAME test_intrinsic_cli
            COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/examples/test_intrinsic_cli.sh $<TARGET_FILE:intrinsic>)
 endif()

@@ -1,8 +1,8 @@
 // SAC: the tanh-squashed Gaussian's log-probability (value and gradients), the actor, critic and
 // α losses' gradients against finite differences (double), the targets' terminal handling, the
 // EMA of the target critics, the critics' independence of the actor step, the replay buffer, a
-// bit-exact resume from a checkpoint, config validation, and a fixed-seed run that must learn
-// a small continuous control task far better than a random policy.
+// bit-exact resume from a checkpoint, config validation, and fixed-seed runs that must learn
+// far better than a random policy: a small continuous control task, and MuJoCo's HalfCheetah.
 #include <doctest/doctest.h>
 
 #include <algorithm>
@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "../gradient_check.hpp"
+#include "gcrl/env/half_cheetah.hpp"
 #include "gcrl/sac.hpp"
 
 namespace {
@@ -636,4 +637,34 @@ TEST_CASE("sac learns to move a point to its target (fixed seed), far better tha
   CHECK(random.mean_return < -20.0);
   CHECK(learned.mean_return > -8.0);
   CHECK(learned.mean_return - random.mean_return > 15.0);
+}
+
+TEST_CASE("sac on HalfCheetah (fixed seed, 10k steps, 64 units) ends far above the random policy") {
+  // 10k steps is early for HalfCheetah (SAC runs forward after ~50k): what it learns first is
+  // to stop paying the control cost that a uniform random policy pays (0.1·|a|², about −200 of
+  // the random return's −250) without losing ground, which the margin checks.
+  using Cheetah = gcrl::env::HalfCheetah;
+  Cheetah env;
+  Rng rng(2);
+  sac::SacConfig config;
+  config.total_steps = 10'000;
+  config.warmup_steps = 2'000;
+  config.buffer_capacity = 10'000;
+  config.batch_size = 128;
+  config.eval_every = 10'000;
+  config.eval_episodes = 1;
+  SacAgent<float, Cheetah::obs_dim, Cheetah::action_dim, 64> agent(config, rng);
+  const auto result = sac::train(env, agent, config, rng);
+  Cheetah evaluation_env;
+  Rng random_rng(101);
+  const auto random = sac::evaluate_random(evaluation_env, 5, 1000, random_rng);
+  Rng final_rng(100);
+  const auto learned = sac::evaluate(evaluation_env, agent, 5, 1000, final_rng);
+  MESSAGE("HalfCheetah returns after 10k steps: random " << random.mean_return << " ± " << random.std_return << ", SAC "
+                                                         << learned.mean_return << " ± " << learned.std_return << ", "
+                                                         << result.updates_per_second << " updates/s");
+  CHECK(result.gradient_steps == 8'000);
+  CHECK(random.mean_return < -150.0);
+  CHECK(learned.mean_return > -100.0);
+  CHECK(learned.mean_return - random.mean_return > 150.0);
 }
