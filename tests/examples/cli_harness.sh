@@ -14,3 +14,19 @@ expect_refusal() {  # expected-text, arguments...
   [[ $rc -ne 0 ]] || fail "$(basename "$program") $* exited 0"
   grep -q -- "$text" "$work/out.txt" || fail "$(basename "$program") $* did not say '$text': $(cat "$work/out.txt")"
 }
+
+# run_and_kill DIR ROWS ARGS...: starts "$program" ARGS... in the background, kills it (-9)
+# once DIR/curve.csv has ROWS lines, and requires that it left a checkpoint and had not finished.
+run_and_kill() {
+  local dir=$1 rows=$2; shift 2
+  "$program" "$@" > /dev/null 2>&1 &
+  local pid=$!
+  for _ in $(seq 1 600); do
+    if [[ -f "$dir/curve.csv" ]] && (( $(wc -l < "$dir/curve.csv") >= rows )); then break; fi
+    sleep 0.05
+  done
+  kill -9 "$pid" 2> /dev/null || true
+  wait "$pid" 2> /dev/null || true
+  [[ -f "$dir/checkpoint.safetensors" ]] || fail "$dir: no checkpoint after the kill"
+  [[ ! -f "$dir/summary.json" ]] || fail "$dir: the killed run had already finished: make it longer"
+}

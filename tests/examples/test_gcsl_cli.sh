@@ -38,16 +38,7 @@ done
 kill_and_resume() {
   local name=$1; shift
   "$gcsl" "$@" --out "$work/$name-whole" > /dev/null 2>&1
-  "$gcsl" "$@" --out "$work/$name-killed" > /dev/null 2>&1 &
-  local pid=$!
-  for _ in $(seq 1 400); do
-    if [[ -f "$work/$name-killed/curve.csv" ]] && (( $(wc -l < "$work/$name-killed/curve.csv") >= 4 )); then break; fi
-    sleep 0.05
-  done
-  kill -9 "$pid" 2> /dev/null || true
-  wait "$pid" 2> /dev/null || true
-  [[ -f "$work/$name-killed/checkpoint.safetensors" ]] || fail "$name: no checkpoint after the kill"
-  [[ ! -f "$work/$name-killed/summary.json" ]] || fail "$name: the killed run had already finished: make it longer"
+  run_and_kill "$work/$name-killed" 4 "$@" --out "$work/$name-killed"
   "$gcsl" --resume "$work/$name-killed" > /dev/null 2>&1
   for weights in policy target; do
     [[ -f "$work/$name-whole/$weights.safetensors" ]] || continue

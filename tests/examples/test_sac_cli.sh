@@ -42,16 +42,7 @@ expect_refusal "--seed cannot change on --resume" --resume "$work/hopper" --seed
 kill_and_resume() {
   local name=$1; shift
   "$sac" "$@" --out "$work/$name-whole" > /dev/null 2>&1 || fail "$name: the uninterrupted run failed"
-  "$sac" "$@" --out "$work/$name-killed" > /dev/null 2>&1 &
-  local pid=$!
-  for _ in $(seq 1 600); do
-    if [[ -f "$work/$name-killed/curve.csv" ]] && (( $(wc -l < "$work/$name-killed/curve.csv") >= 7 )); then break; fi
-    sleep 0.05
-  done
-  kill -9 "$pid" 2> /dev/null || true
-  wait "$pid" 2> /dev/null || true
-  [[ -f "$work/$name-killed/checkpoint.safetensors" ]] || fail "$name: no checkpoint after the kill"
-  [[ ! -f "$work/$name-killed/summary.json" ]] || fail "$name: the killed run had already finished: make it longer"
+  run_and_kill "$work/$name-killed" 7 "$@" --out "$work/$name-killed"
   "$sac" --resume "$work/$name-killed" > /dev/null 2>&1 || fail "$name: the resumed run failed"
   cmp -s "$work/$name-whole/agent.safetensors" "$work/$name-killed/agent.safetensors" ||
     fail "$name: resumed weights differ"
