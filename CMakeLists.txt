@@ -5,6 +5,10 @@ project(gcrl VERSION 0.1.0 DESCRIPTION "Goal-conditioned RL with transformer pol
 option(GCRL_BUILD_TESTS "Build the doctest unit tests" ${PROJECT_IS_TOP_LEVEL})
 option(GCRL_BUILD_EXAMPLES "Build the example programs (gcsl, ...)" ${PROJECT_IS_TOP_LEVEL})
 option(GCRL_BUILD_BENCHMARKS "Build the Google Benchmark microbenchmarks" ${PROJECT_IS_TOP_LEVEL})
+# Tests at -O1 with assert() and Eigen's own checks on: twice as fast to compile as -O3, and
+# every out-of-bounds access in a test stops it. The examples, which the CLI tests run, keep
+# the build type's flags, so optimised code is still run end to end.
+option(GCRL_CHECKED_TESTS "Build the tests at -O1 with assertions on, whatever the build type" ON)
 option(GCRL_NATIVE "Compile the project's own programs for this processor (-march=native)" ON)
 option(GCRL_SANITIZE "Build the project's own programs with AddressSanitizer + UBSan" OFF)
 option(GCRL_WITH_HDF5 "Build the gcrl::hdf5 component: offline datasets in D4RL's HDF5 layout (libhdf5-dev)" ON)

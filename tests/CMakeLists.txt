@@ -1,9 +1,22 @@
 find_package(doctest REQUIRED)
 
+# doctest's runner, compiled once for every test binary.
+add_library(gcrl_doctest_main STATIC main.cpp)
+target_link_libraries(gcrl_doctest_main PUBLIC doctest::doctest PRIVATE gcrl_project_options)
+
 # One binary per folder keeps rebuilds small; each is a CTest test.
 function(gcrl_test_binary name)
-  add_executable(${name} main.cpp ${ARGN})
-  target_link_libraries(${name} PRIVATE gcrl::gcrl gcrl_project_options doctest::doctest)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE gcrl::gcrl gcrl_project_options gcrl_doctest_main)
+  if(GCRL_CHECKED_TESTS)
+    # After CMAKE_BUILD_TYPE's flags on the command line, so these win.
+    target_compile_options(${name} PRIVATE -O1 -UNDEBUG)
+    if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
+      # At -O1 GCC 12's false positive in its AVX-512 intrinsics (bug 105593, see the top
+      # CMakeLists.txt) is reported as -Wuninitialized, about fifty times per build.
+      target_compile_options(${name} PRIVATE -Wno-uninitialized)
+    endif()
+  endif()
   add_test(NAME ${name} COMMAND ${name})
 endfunction()
 
