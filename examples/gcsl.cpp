@@ -7,18 +7,16 @@
 // (the final weights, PyTorch state_dict names) and OUT/summary.json. The run's settings are
 // kept in OUT/arguments.txt so that --resume needs nothing else.
 #include <cstdio>
-#include <filesystem>
 #include <string>
-#include <vector>
 
 #include "gcsl_program.hpp"
 
 namespace {
 
 using gcsl_program::fail;
-using gcsl_program::Options;
+using gcsl_program::CommandLine;
 
-int dispatch_env(const Options& options) {
+int dispatch_env(const CommandLine& options) {
   gcsl_program::parse_policy(options.values.at("policy"));  // a bad name fails before any work
   const std::string& env = options.values.at("env");
   if (env == "pointmass-empty") return gcsl_program::run_pointmass_empty(options);
@@ -32,19 +30,8 @@ int dispatch_env(const Options& options) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  Options options;
-  const std::vector<std::string> arguments(argv + 1, argv + argc);
-  gcsl_program::parse_flags(arguments, options);
-  if (!options.resume.empty()) {
-    // The saved settings first, then whatever this command line changes.
-    Options saved;
-    gcsl_program::load_arguments(std::filesystem::path(options.resume) / "arguments.txt", saved);
-    saved.resume = options.resume;
-    saved.quiet = options.quiet;
-    gcsl_program::parse_flags(arguments, saved);
-    saved.values["out"] = options.resume;
-    options = saved;
-  }
+  auto options = gcsl_program::command_line();
+  options.parse_command_line(argc, argv);
   if (options.values.at("out").empty())
     options.values["out"] = "runs/" + options.values.at("env") + "-" + options.values.at("policy") + "-" +
                             options.values.at("seed");

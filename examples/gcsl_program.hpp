@@ -9,10 +9,11 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
-#include <map>
+#include <set>
 #include <string>
 #include <vector>
 
+#include "command_line.hpp"
 #include "gcrl/gcsl.hpp"
 
 namespace gcsl_program {
@@ -31,76 +32,35 @@ inline const char* const usage = R"(usage: gcsl [options]
   --eval-episodes N    greedy episodes per evaluation              (default 50)
   --collection MODE    greedy | sample, after the random phase     (default greedy)
   --threads N          threads for the matrix products             (default 1)
-  --resume DIR         continue the run saved in DIR (its settings; --steps may extend it)
+  --resume DIR         continue the run saved in DIR (its settings; --steps may extend
+                       it, --threads may change)
   --quiet              no progress bar
   --help               this text
 )";
 
-struct Options {
-  std::map<std::string, std::string> values{{"env", "pointmass-empty"}, {"policy", "mlp"},     {"steps", "200000"},
-                                            {"seed", "0"},               {"eval-every", "2000"}, {"eval-episodes", "50"},
-                                            {"collection", "greedy"},    {"threads", "1"},       {"out", ""}};
-  bool quiet = false;
-  std::string resume;
-};
+using examples::CommandLine;
+
+inline CommandLine command_line() {
+  return CommandLine("gcsl", usage,
+                     {{"env", "pointmass-empty"},
+                      {"policy", "mlp"},
+                      {"steps", "200000"},
+                      {"seed", "0"},
+                      {"eval-every", "2000"},
+                      {"eval-episodes", "50"},
+                      {"collection", "greedy"},
+                      {"threads", "1"},
+                      {"out", ""}},
+                     {"steps", "threads"});
+}
 
 [[noreturn]] inline void fail(const std::string& message) {
   std::fprintf(stderr, "gcsl: %s\n\n%s", message.c_str(), usage);
   std::exit(2);
 }
 
-inline std::int64_t integer_option(const Options& options, const std::string& name, std::int64_t min) {
-  const std::string& text = options.values.at(name);
-  std::size_t used = 0;
-  long long value = 0;
-  try {
-    value = std::stoll(text, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used != text.size() || text.empty() || value < min)
-    fail("--" + name + " needs an integer >= " + std::to_string(min) + ", got '" + text + "'");
-  return value;
-}
-
-inline void parse_flags(const std::vector<std::string>& arguments, Options& options) {
-  for (std::size_t i = 0; i < arguments.size(); ++i) {
-    const std::string& flag = arguments[i];
-    if (flag == "--help" || flag == "-h") {
-      std::fputs(usage, stdout);
-      std::exit(0);
-    }
-    if (flag == "--quiet") {
-      options.quiet = true;
-      continue;
-    }
-    if (flag.rfind("--", 0) != 0) fail("unexpected argument '" + flag + "'");
-    const std::string name = flag.substr(2);
-    if (name != "resume" && !options.values.count(name)) fail("unknown option '" + flag + "'");
-    if (i + 1 >= arguments.size()) fail("option '" + flag + "' needs a value");
-    if (name == "resume")
-      options.resume = arguments[++i];
-    else
-      options.values[name] = arguments[++i];
-  }
-}
-
-// The settings a run was started with, so --resume can restore them.
-inline void save_arguments(const std::filesystem::path& path, const Options& options) {
-  std::ofstream out(path);
-  for (const auto& [name, value] : options.values) out << name << ' ' << value << '\n';
-}
-
-inline void load_arguments(const std::filesystem::path& path, Options& options) {
-  std::ifstream in(path);
-  if (!in) fail("cannot resume: '" + path.string() + "' not found (not a gcsl output folder?)");
-  std::string name, value;
-  while (in >> name >> value)
-    if (options.values.count(name)) options.values[name] = value;
-}
-
 inline void write_summary(const std::filesystem::path& path, const gcrl::algo::TrainingSummary& summary,
-                   const Options& options, bool resumed) {
+                   const CommandLine& options, bool resumed) {
   rusage usage{};
   getrusage(RUSAGE_SELF, &usage);
   const auto temporary = path.string() + ".tmp";
@@ -124,17 +84,17 @@ inline void write_summary(const std::filesystem::path& path, const gcrl::algo::T
 }
 
 template <class Env, class Policy>
-int run(const Options& options) {
+int run(const CommandLine& options) {
   namespace algo = gcrl::algo;
-  const auto seed = static_cast<std::uint64_t>(integer_option(options, "seed", 0));
+  const auto seed = static_cast<std::uint64_t>(options.integer("seed", 0));
   algo::gcsl::Config config;
-  config.total_steps = integer_option(options, "steps", 1);
-  config.eval_every = integer_option(options, "eval-every", 1);
-  config.eval_episodes = static_cast<int>(integer_option(options, "eval-episodes", 1));
+  config.total_steps = options.integer("steps", 1);
+  config.eval_every = options.integer("eval-every", 1);
+  config.eval_episodes = static_cast<int>(options.integer("eval-episodes", 1));
   const std::string& collection = options.values.at("collection");
   if (collection != "sample" && collection != "greedy") fail("--collection must be sample or greedy");
   config.collection = collection == "sample" ? gcrl::ActionMode::Sample : gcrl::ActionMode::Greedy;
-  gcrl::nn::set_num_threads(static_cast<int>(integer_option(options, "threads", 1)));
+  gcrl::nn::set_num_threads(static_cast<int>(options.integer("threads", 1)));
 
   const std::filesystem::path out = options.values.at("out");
   std::filesystem::create_directories(out);
@@ -147,7 +107,7 @@ int run(const Options& options) {
     auto file = gcrl::SafetensorsFile::load(checkpoint_path);
     resume_step = file.read_vector<std::int64_t>("counters").at(0);
   }
-  save_arguments(out / "arguments.txt", options);
+  options.save(out / "arguments.txt");
 
   Env env;
   gcrl::Rng rng(seed);
@@ -212,13 +172,13 @@ inline PolicyChoice parse_policy(const std::string& name) {
 }
 
 template <class Env, class Policy>
-int run_with_target(const Options& options, bool target_network) {
+int run_with_target(const CommandLine& options, bool target_network) {
   if (target_network) return run<Env, gcrl::nn::TargetNetworkPolicy<Policy>>(options);
   return run<Env, Policy>(options);
 }
 
 template <class Env, template <bool> class Preset>
-int run_transformer(const Options& options, const PolicyChoice& choice) {
+int run_transformer(const CommandLine& options, const PolicyChoice& choice) {
   using gcrl::nn::TransformerPolicy;
   if (choice.vicreg) return run_with_target<Env, TransformerPolicy<float, Env, Preset<true>>>(options, choice.target_network);
   return run_with_target<Env, TransformerPolicy<float, Env, Preset<false>>>(options, choice.target_network);
@@ -226,7 +186,7 @@ int run_transformer(const Options& options, const PolicyChoice& choice) {
 
 // The one place where a runtime name picks a compile-time type.
 template <class Env>
-int dispatch_policy(const Options& options) {
+int dispatch_policy(const CommandLine& options) {
   namespace presets = gcrl::nn::presets;
   const auto choice = parse_policy(options.values.at("policy"));
   if (choice.base == "mlp")
@@ -242,10 +202,10 @@ int dispatch_policy(const Options& options) {
 }
 
 // One per environment, each in its own translation unit.
-int run_pointmass_empty(const Options& options);
-int run_pointmass_rooms(const Options& options);
-int run_lunar(const Options& options);
-int run_pusher(const Options& options);
-int run_door(const Options& options);
+int run_pointmass_empty(const CommandLine& options);
+int run_pointmass_rooms(const CommandLine& options);
+int run_lunar(const CommandLine& options);
+int run_pusher(const CommandLine& options);
+int run_door(const CommandLine& options);
 
 }  // namespace gcsl_program

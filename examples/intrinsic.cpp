@@ -17,10 +17,9 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
-#include <map>
 #include <string>
-#include <vector>
 
+#include "command_line.hpp"
 #include "gcrl/intrinsic.hpp"
 
 namespace {
@@ -43,66 +42,27 @@ const char* const usage = R"(usage: intrinsic [options]
   --help                 this text
 )";
 
-struct Options {
-  std::map<std::string, std::string> values{{"env", "gridworld"},     {"method", "intrinsic-ppo"},
-                                            {"steps", "50000"},       {"seed", "0"},
-                                            {"out", ""},              {"dynamics-data", "100000"},
-                                            {"dynamics-epochs", "10"}, {"behaviour-epsilon", "0.2"},
-                                            {"value-clip", "on"},     {"reward-scale", "1"},
-                                            {"behaviour", "ppo-agent"}, {"behaviour-steps", "50000"}};
-  bool quiet = false;
-};
+using examples::CommandLine;
+
+CommandLine command_line() {
+  return CommandLine("intrinsic", usage,
+                     {{"env", "gridworld"},
+                      {"method", "intrinsic-ppo"},
+                      {"steps", "50000"},
+                      {"seed", "0"},
+                      {"out", ""},
+                      {"dynamics-data", "100000"},
+                      {"dynamics-epochs", "10"},
+                      {"behaviour-epsilon", "0.2"},
+                      {"value-clip", "on"},
+                      {"reward-scale", "1"},
+                      {"behaviour", "ppo-agent"},
+                      {"behaviour-steps", "50000"}});
+}
 
 [[noreturn]] void fail(const std::string& message) {
   std::fprintf(stderr, "intrinsic: %s\n\n%s", message.c_str(), usage);
   std::exit(2);
-}
-
-std::int64_t integer_option(const Options& options, const std::string& name, std::int64_t min) {
-  const std::string& text = options.values.at(name);
-  std::size_t used = 0;
-  long long value = 0;
-  try {
-    value = std::stoll(text, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used != text.size() || text.empty() || value < min)
-    fail("--" + name + " needs an integer >= " + std::to_string(min) + ", got '" + text + "'");
-  return value;
-}
-
-double probability_option(const Options& options, const std::string& name) {
-  const std::string& text = options.values.at(name);
-  std::size_t used = 0;
-  double value = -1;
-  try {
-    value = std::stod(text, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used != text.size() || text.empty() || !(value >= 0 && value <= 1))
-    fail("--" + name + " needs a number in [0, 1], got '" + text + "'");
-  return value;
-}
-
-void parse_flags(const std::vector<std::string>& arguments, Options& options) {
-  for (std::size_t i = 0; i < arguments.size(); ++i) {
-    const std::string& flag = arguments[i];
-    if (flag == "--help" || flag == "-h") {
-      std::fputs(usage, stdout);
-      std::exit(0);
-    }
-    if (flag == "--quiet") {
-      options.quiet = true;
-      continue;
-    }
-    if (flag.rfind("--", 0) != 0) fail("unexpected argument '" + flag + "'");
-    const std::string name = flag.substr(2);
-    if (!options.values.count(name)) fail("unknown option '" + flag + "'");
-    if (i + 1 >= arguments.size()) fail("option '" + flag + "' needs a value");
-    options.values[name] = arguments[++i];
-  }
 }
 
 struct ModelReport {
@@ -113,7 +73,7 @@ struct ModelReport {
   double agent_success = -1;            // of the ppo-agent data policy, at the end of its training
 };
 
-void write_summary(const std::filesystem::path& path, const Options& options, const gcrl::algo::ppo::Result& result,
+void write_summary(const std::filesystem::path& path, const CommandLine& options, const gcrl::algo::ppo::Result& result,
                    const ModelReport& models) {
   const auto temporary = path.string() + ".tmp";
   {
@@ -141,7 +101,7 @@ void write_summary(const std::filesystem::path& path, const Options& options, co
   std::filesystem::rename(temporary, path);
 }
 
-int run(const Options& options) {
+int run(const CommandLine& options) {
   namespace algo = gcrl::algo;
   namespace intrinsic = gcrl::intrinsic;
   constexpr int N = 10;
@@ -151,12 +111,12 @@ int run(const Options& options) {
   if (options.values.at("env") != "gridworld") fail("unknown environment '" + options.values.at("env") + "'");
   const std::string& method = options.values.at("method");
   if (method != "ppo" && method != "intrinsic-ppo") fail("--method must be ppo or intrinsic-ppo, got '" + method + "'");
-  const auto seed = static_cast<std::uint64_t>(integer_option(options, "seed", 0));
+  const auto seed = static_cast<std::uint64_t>(options.integer("seed", 0));
   algo::ppo::Config config;  // the reference's (cleanRL) defaults
-  config.total_steps = integer_option(options, "steps", config.batch_size());
-  const auto data_size = static_cast<std::size_t>(integer_option(options, "dynamics-data", 1000));
-  const int epochs = static_cast<int>(integer_option(options, "dynamics-epochs", 1));
-  const double epsilon = probability_option(options, "behaviour-epsilon");
+  config.total_steps = options.integer("steps", config.batch_size());
+  const auto data_size = static_cast<std::size_t>(options.integer("dynamics-data", 1000));
+  const int epochs = static_cast<int>(options.integer("dynamics-epochs", 1));
+  const double epsilon = options.number("behaviour-epsilon", 0, 1);
   const std::string& value_clip = options.values.at("value-clip");
   if (value_clip != "on" && value_clip != "off") fail("--value-clip must be on or off, got '" + value_clip + "'");
   config.clip_value_loss = value_clip == "on";
@@ -205,7 +165,7 @@ int run(const Options& options) {
       gcrl::Rng agent_rng = model_rng.split();
       Policy agent(agent_rng);
       algo::ppo::Config agent_config;
-      agent_config.total_steps = integer_option(options, "behaviour-steps", agent_config.batch_size());
+      agent_config.total_steps = options.integer("behaviour-steps", agent_config.batch_size());
       const auto agent_result = algo::ppo::train(Grid{}, agent, agent_config, agent_rng);
       std::fprintf(stderr, "intrinsic: data agent (sparse PPO, %lld steps) success %.3f\n",
                    static_cast<long long>(agent_result.steps), agent_result.final_success_ratio);
@@ -247,8 +207,8 @@ int run(const Options& options) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  Options options;
-  parse_flags(std::vector<std::string>(argv + 1, argv + argc), options);
+  auto options = command_line();
+  options.parse_command_line(argc, argv);
   try {
     return run(options);
   } catch (const gcrl::Error& error) {

@@ -42,7 +42,7 @@
 
 namespace {
 
-using sac_program::Cli;
+using examples::CommandLine;
 namespace data = gcrl::data;
 namespace sac = gcrl::algo::sac;
 
@@ -219,7 +219,7 @@ std::string json_number(double value) {
 }
 
 template <class Env>
-int run(const Cli& cli) {
+int run(const CommandLine& cli) {
   using Agent = gcrl::sac::AgentOf<Env>;
   sac_program::Settings settings = sac_program::read_settings(cli, "train-steps");
   auto& config = settings.config;
@@ -235,7 +235,7 @@ int run(const Cli& cli) {
 
   const std::int64_t resume_step = settings.resuming ? sac_program::checkpoint_step(cli, settings.out) : -1;
   std::filesystem::create_directories(settings.out);
-  Cli saved = cli;
+  CommandLine saved = cli;
   saved.values["out"] = out.string();
   saved.save(settings.out / "arguments.txt");
   auto dataset_path = [&](const std::string& name) { return out / (settings.env + "_" + name + "-gcrl.hdf5"); };
@@ -368,7 +368,7 @@ int run(const Cli& cli) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  Cli cli("make_dataset", usage,
+  CommandLine cli("make_dataset", usage,
           {{"env", "hopper"},
            {"out", "datasets"},
            {"train-steps", "1000000"},

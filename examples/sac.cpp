@@ -19,7 +19,7 @@
 
 namespace {
 
-using sac_program::Cli;
+using examples::CommandLine;
 
 const char* const usage = R"(usage: sac [options]
   --env NAME          hopper | halfcheetah | walker2d                (default hopper)
@@ -37,7 +37,7 @@ const char* const usage = R"(usage: sac [options]
   --help              this text
 )";
 
-void write_summary(const std::filesystem::path& path, const Cli& cli, const sac_program::Settings& settings,
+void write_summary(const std::filesystem::path& path, const CommandLine& cli, const sac_program::Settings& settings,
                    const sac_program::TrainingOutcome& outcome, const std::vector<sac_program::EvaluationRecord>& evaluations,
                    int hidden) {
   sac_program::EvaluationRecord best = evaluations.front();
@@ -72,7 +72,7 @@ void write_summary(const std::filesystem::path& path, const Cli& cli, const sac_
 }
 
 template <class Env>
-int run(const Cli& cli) {
+int run(const CommandLine& cli) {
   using Agent = gcrl::sac::AgentOf<Env>;
   sac_program::Settings settings = sac_program::read_settings(cli, "steps");
   auto& config = settings.config;
@@ -83,7 +83,7 @@ int run(const Cli& cli) {
     cli.fail("--steps " + std::to_string(config.total_steps) + " is before the checkpoint's step " +
              std::to_string(resume_step));
   std::filesystem::create_directories(settings.out);
-  Cli saved = cli;
+  CommandLine saved = cli;
   saved.values["out"] = settings.out.string();
   saved.save(settings.out / "arguments.txt");
 
@@ -112,7 +112,7 @@ int run(const Cli& cli) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  Cli cli{"sac",
+  CommandLine cli{"sac",
           usage,
           {{"env", "hopper"},
            {"steps", "1000000"},

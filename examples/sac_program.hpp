@@ -1,4 +1,4 @@
-// The parts the sac and make_dataset programs share: their command line, the locomotion
+// The parts the sac and make_dataset programs share: the locomotion
 // environment with a resumable episode, and the observer of a SAC training run (progress,
 // curve.csv, checkpoints, snapshots of the actor).
 //
@@ -31,13 +31,12 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
-#include <map>
 #include <optional>
-#include <set>
 #include <string>
 #include <utility>
 #include <vector>
 
+#include "command_line.hpp"
 #include "gcrl/data/normalized_score.hpp"
 #include "gcrl/env/half_cheetah.hpp"
 #include "gcrl/env/hopper.hpp"
@@ -49,102 +48,7 @@ namespace sac_program {
 
 namespace sac = gcrl::algo::sac;
 
-// ---- command line ------------------------------------------------------------------------
-
-// Flags --NAME VALUE (every NAME with a default in `values`), --quiet, --help, --resume DIR.
-// On --resume the saved settings come back and only the flags in `resumable` may change.
-struct Cli {
-  Cli(const char* program_name, const char* usage_text, std::map<std::string, std::string> defaults,
-      std::set<std::string> may_change_on_resume)
-      : program(program_name), usage(usage_text), values(std::move(defaults)),
-        resumable(std::move(may_change_on_resume)) {}
-
-  const char* program;
-  const char* usage;
-  std::map<std::string, std::string> values;
-  std::set<std::string> resumable;
-  bool quiet = false;
-  std::string resume;
-
-  [[noreturn]] void fail(const std::string& message) const {
-    std::fprintf(stderr, "%s: %s\n\n%s", program, message.c_str(), usage);
-    std::exit(2);
-  }
-
-  const std::string& text(const std::string& name) const { return values.at(name); }
-
-  std::int64_t integer(const std::string& name, std::int64_t min) const {
-    const std::string& value_text = values.at(name);
-    std::size_t used = 0;
-    long long value = 0;
-    try {
-      value = std::stoll(value_text, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used != value_text.size() || value_text.empty() || value < min)
-      fail("--" + name + " needs an integer >= " + std::to_string(min) + ", got '" + value_text + "'");
-    return value;
-  }
-
-  // Returns the names set on this command line.
-  std::set<std::string> parse(const std::vector<std::string>& arguments) {
-    std::set<std::string> given;
-    for (std::size_t i = 0; i < arguments.size(); ++i) {
-      const std::string& flag = arguments[i];
-      if (flag == "--help" || flag == "-h") {
-        std::fputs(usage, stdout);
-        std::exit(0);
-      }
-      if (flag == "--quiet") {
-        quiet = true;
-        continue;
-      }
-      if (flag.rfind("--", 0) != 0) fail("unexpected argument '" + flag + "'");
-      const std::string name = flag.substr(2);
-      if (name != "resume" && !values.count(name)) fail("unknown option '" + flag + "'");
-      if (i + 1 >= arguments.size()) fail("option '" + flag + "' needs a value");
-      if (name == "resume")
-        resume = arguments[++i];
-      else
-        values[name] = arguments[++i];
-      given.insert(name);
-    }
-    return given;
-  }
-
-  // Parses the command line; with --resume DIR, loads DIR/arguments.txt under it.
-  void parse_command_line(int argc, char** argv) {
-    const std::vector<std::string> arguments(argv + 1, argv + argc);
-    const auto given = parse(arguments);
-    if (resume.empty()) return;
-    const auto path = std::filesystem::path(resume) / "arguments.txt";
-    std::ifstream in(path);
-    if (!in) fail("cannot resume: '" + path.string() + "' not found (not a " + program + " output folder?)");
-    const auto command_line = values;
-    for (std::string line; std::getline(in, line);) {  // NAME VALUE, the value to the line's end
-      const auto space = line.find(' ');
-      const std::string name = line.substr(0, space);
-      if (space != std::string::npos && values.count(name)) values[name] = line.substr(space + 1);
-    }
-    for (const auto& flag : given) {
-      if (flag == "resume") continue;
-      if (!resumable.count(flag) && command_line.at(flag) != values.at(flag))
-        fail("--" + flag + " cannot change on --resume (the run was started with '" + values.at(flag) + "')");
-      values[flag] = command_line.at(flag);
-    }
-    values["out"] = resume;
-  }
-
-  void save(const std::filesystem::path& path) const {
-    const auto temporary = path.string() + ".tmp";
-    {
-      std::ofstream out(temporary);
-      for (const auto& [name, value] : values) out << name << ' ' << value << '\n';
-    }
-    std::filesystem::rename(temporary, path);
-  }
-};
+using examples::CommandLine;
 
 // ---- the environments --------------------------------------------------------------------
 
@@ -152,7 +56,7 @@ inline const char* const environment_names = "hopper | halfcheetah | walker2d";
 
 // The one place where a runtime name picks a compile-time type: f.template operator()<Env>().
 template <class F>
-int with_environment(const Cli& cli, F&& f) {
+int with_environment(const CommandLine& cli, F&& f) {
   const std::string& env = cli.text("env");
   if (env == "hopper") return f.template operator()<gcrl::env::Hopper>();
   if (env == "halfcheetah") return f.template operator()<gcrl::env::HalfCheetah>();
@@ -334,7 +238,7 @@ struct Settings {
 // The settings both programs read the same way. `steps_flag` names the flag holding the number
 // of training steps ("steps" for sac, "train-steps" for make_dataset). Also sets the matrix
 // products' thread count.
-inline Settings read_settings(const Cli& cli, const char* steps_flag) {
+inline Settings read_settings(const CommandLine& cli, const char* steps_flag) {
   Settings settings;
   settings.env = cli.text("env");
   settings.seed = static_cast<std::uint64_t>(cli.integer("seed", 0));
@@ -375,7 +279,7 @@ inline std::filesystem::path snapshot_path(const std::filesystem::path& dir, std
 }
 
 // The step of the checkpoint in OUT (refusing to resume without one).
-inline std::int64_t checkpoint_step(const Cli& cli, const std::filesystem::path& out) {
+inline std::int64_t checkpoint_step(const CommandLine& cli, const std::filesystem::path& out) {
   const auto path = checkpoint_path(out);
   if (!std::filesystem::exists(path)) cli.fail("cannot resume: no checkpoint at '" + path.string() + "'");
   auto file = gcrl::SafetensorsFile::load(path);

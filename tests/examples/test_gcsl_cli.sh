@@ -55,5 +55,7 @@ kill_and_resume mlp --env pointmass-empty --policy mlp --steps 6000 --seed 3 --e
 # The transformer's checkpoint also holds its EMA target and its dropout streams.
 kill_and_resume gated --env pointmass-empty --policy gated+tgt+vr --steps 2000 --seed 4 --eval-every 400 \
   --eval-episodes 2 --quiet
+# A resume continues the saved run: a flag that would make it another run is refused.
+expect_refusal "--env cannot change on --resume" --resume "$work/mlp-killed" --env door
 grep -q '"final_success_ratio"' "$work/mlp-whole/summary.json" || fail "summary lacks final_success_ratio"
 echo "test_gcsl_cli: passed"

@@ -13,6 +13,8 @@ expect_refusal "--method must be ppo or intrinsic-ppo" --method sac --out "$work
 expect_refusal "--steps needs an integer" --steps ten --out "$work/x"
 expect_refusal "--steps needs an integer" --steps 100 --out "$work/x"
 expect_refusal "needs a value" --seed
+expect_refusal "--behaviour-epsilon needs a number in \[0, 1\]" --behaviour-epsilon 1.5 --out "$work/x"
+expect_refusal "unknown option '--resume'" --resume "$work/x"
 expect_refusal "--value-clip must be on or off" --value-clip maybe --out "$work/x"
 expect_refusal "--behaviour must be" --behaviour oracle --out "$work/x"
 

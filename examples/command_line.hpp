@@ -1,0 +1,138 @@
+// The example programs' command line: --NAME VALUE for every NAME with a default, --quiet,
+// --help and, for programs whose runs can be resumed, --resume DIR. A resumed run gets its
+// saved settings back (DIR/arguments.txt) and only the flags in `may_change_on_resume` may
+// differ from them, so a resume can never silently train a different run.
+#pragma once
+
+#include <cstdio>
+#include <cstdint>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+namespace examples {
+
+struct CommandLine {
+  // A program without --resume.
+  CommandLine(const char* program_name, const char* usage_text, std::map<std::string, std::string> defaults)
+      : program(program_name), usage(usage_text), values(std::move(defaults)) {}
+  // A program with --resume DIR, on which only the flags in may_change_on_resume may change.
+  CommandLine(const char* program_name, const char* usage_text, std::map<std::string, std::string> defaults,
+              std::set<std::string> may_change_on_resume)
+      : program(program_name), usage(usage_text), values(std::move(defaults)), takes_resume(true),
+        resumable(std::move(may_change_on_resume)) {}
+
+  const char* program;
+  const char* usage;
+  std::map<std::string, std::string> values;
+  bool takes_resume = false;
+  std::set<std::string> resumable;
+  bool quiet = false;
+  std::string resume;
+
+  [[noreturn]] void fail(const std::string& message) const {
+    std::fprintf(stderr, "%s: %s\n\n%s", program, message.c_str(), usage);
+    std::exit(2);
+  }
+
+  const std::string& text(const std::string& name) const { return values.at(name); }
+
+  std::int64_t integer(const std::string& name, std::int64_t min) const {
+    const std::string& value_text = values.at(name);
+    std::size_t used = 0;
+    long long value = 0;
+    try {
+      value = std::stoll(value_text, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used != value_text.size() || value_text.empty() || value < min)
+      fail("--" + name + " needs an integer >= " + std::to_string(min) + ", got '" + value_text + "'");
+    return value;
+  }
+
+  // A number in [low, high]; NaN and text with anything after the number are refused.
+  double number(const std::string& name, double low, double high) const {
+    const std::string& value_text = values.at(name);
+    std::size_t used = 0;
+    double value = 0;
+    try {
+      value = std::stod(value_text, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used != value_text.size() || value_text.empty() || !(value >= low && value <= high))
+    {
+      char range[64];
+      std::snprintf(range, sizeof range, "[%g, %g]", low, high);
+      fail("--" + name + " needs a number in " + range + ", got '" + value_text + "'");
+    }
+    return value;
+  }
+
+  // Returns the names set on this command line.
+  std::set<std::string> parse(const std::vector<std::string>& arguments) {
+    std::set<std::string> given;
+    for (std::size_t i = 0; i < arguments.size(); ++i) {
+      const std::string& flag = arguments[i];
+      if (flag == "--help" || flag == "-h") {
+        std::fputs(usage, stdout);
+        std::exit(0);
+      }
+      if (flag == "--quiet") {
+        quiet = true;
+        continue;
+      }
+      if (flag.rfind("--", 0) != 0) fail("unexpected argument '" + flag + "'");
+      const std::string name = flag.substr(2);
+      const bool is_resume = takes_resume && name == "resume";
+      if (!is_resume && !values.count(name)) fail("unknown option '" + flag + "'");
+      if (i + 1 >= arguments.size()) fail("option '" + flag + "' needs a value");
+      if (is_resume)
+        resume = arguments[++i];
+      else
+        values[name] = arguments[++i];
+      given.insert(name);
+    }
+    return given;
+  }
+
+  // Parses the command line; with --resume DIR, loads DIR/arguments.txt under it.
+  void parse_command_line(int argc, char** argv) {
+    const std::vector<std::string> arguments(argv + 1, argv + argc);
+    const auto given = parse(arguments);
+    if (resume.empty()) return;
+    const auto path = std::filesystem::path(resume) / "arguments.txt";
+    std::ifstream in(path);
+    if (!in) fail("cannot resume: '" + path.string() + "' not found (not a " + program + " output folder?)");
+    const auto command_line = values;
+    for (std::string line; std::getline(in, line);) {  // NAME VALUE, the value to the line's end
+      const auto space = line.find(' ');
+      const std::string name = line.substr(0, space);
+      if (space != std::string::npos && values.count(name)) values[name] = line.substr(space + 1);
+    }
+    for (const auto& flag : given) {
+      if (flag == "resume") continue;
+      if (!resumable.count(flag) && command_line.at(flag) != values.at(flag))
+        fail("--" + flag + " cannot change on --resume (the run was started with '" + values.at(flag) + "')");
+      values[flag] = command_line.at(flag);
+    }
+    values["out"] = resume;
+  }
+
+  void save(const std::filesystem::path& path) const {
+    const auto temporary = path.string() + ".tmp";
+    {
+      std::ofstream out(temporary);
+      for (const auto& [name, value] : values) out << name << ' ' << value << '\n';
+    }
+    std::filesystem::rename(temporary, path);
+  }
+};
+
+}  // namespace examples
