@@ -9,6 +9,7 @@
 #include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/nn/adam.hpp"
 #include "gcrl/nn/bf16_inference.hpp"
+#include "gcrl/nn/int8_inference.hpp"
 #include "gcrl/nn/mlp_policy.hpp"
 
 namespace {
@@ -59,22 +60,27 @@ void train_step(benchmark::State& state) {
   gcrl::nn::set_num_threads(1);
 }
 
-// Batch-1 logits of a fresh input each call, from the policy itself or (Bf16) from its
-// opt-in bf16 copy (gcrl/nn/bf16_inference.hpp).
-template <bool Bf16, int Obs, int Goal, int Actions, int... Hidden>
+// Batch-1 logits of a fresh input each call, from the policy itself (fp32) or from its opt-in
+// reduced-precision copy (gcrl/nn/bf16_inference.hpp, int8_inference.hpp).
+enum class Precision { Fp32, Bf16, Int8 };
+
+template <Precision P, int Obs, int Goal, int Actions, int... Hidden>
 void infer_batch1(benchmark::State& state) {
   using Policy = gcrl::nn::MlpPolicy<float, Obs, Goal, Actions, Hidden...>;
   gcrl::Rng rng(0);
   Policy policy(rng);
   gcrl::nn::Bf16Actor<Policy> bf16_actor(policy);
+  gcrl::nn::Int8Actor<Policy> int8_actor(policy);
   gcrl::Vec<double, Obs> observation;
   gcrl::Vec<double, Goal> goal;
   for (int i = 0; i < Obs; ++i) observation[i] = rng.normal();
   for (int i = 0; i < Goal; ++i) goal[i] = rng.normal();
   for (auto _ : state) {
     observation[0] += 1e-6;
-    if constexpr (Bf16) {
+    if constexpr (P == Precision::Bf16) {
       benchmark::DoNotOptimize(bf16_actor.logits(observation, goal).data());
+    } else if constexpr (P == Precision::Int8) {
+      benchmark::DoNotOptimize(int8_actor.logits(observation, goal).data());
     } else {
       benchmark::DoNotOptimize(policy.logits(observation, goal).data());
     }
@@ -88,11 +94,14 @@ BENCHMARK(train_step<8, 8, 4, 400, 400>)->Name("a_gcsl_mlp_train/obs8+goal8-400x
 BENCHMARK(train_step<2, 2, 9, 400, 300>)->Name("a_gcsl_mlp_train/pointmass-400-300-9")->Arg(1)->Arg(2)->UseRealTime();
 BENCHMARK(train_step<8, 5, 4, 400, 300>)->Name("a_gcsl_mlp_train/lunar-400-300-4")->Arg(1)->Arg(2)->UseRealTime();
 // Workload f: batch-1 latency.
-BENCHMARK(infer_batch1<false, 4, 4, 9, 400, 400>)->Name("f_infer_b1/mlp-obs4+goal4-9");
-BENCHMARK(infer_batch1<false, 8, 8, 9, 400, 400>)->Name("f_infer_b1/mlp-obs8+goal8-9");
-BENCHMARK(infer_batch1<false, 2, 2, 9, 400, 300>)->Name("f_infer_b1/pointmass-400-300-9");
-BENCHMARK(infer_batch1<true, 4, 4, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs4+goal4-9");
-BENCHMARK(infer_batch1<true, 8, 8, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs8+goal8-9");
-BENCHMARK(infer_batch1<true, 2, 2, 9, 400, 300>)->Name("f_infer_b1_bf16/pointmass-400-300-9");
+BENCHMARK(infer_batch1<Precision::Fp32, 4, 4, 9, 400, 400>)->Name("f_infer_b1/mlp-obs4+goal4-9");
+BENCHMARK(infer_batch1<Precision::Fp32, 8, 8, 9, 400, 400>)->Name("f_infer_b1/mlp-obs8+goal8-9");
+BENCHMARK(infer_batch1<Precision::Fp32, 2, 2, 9, 400, 300>)->Name("f_infer_b1/pointmass-400-300-9");
+BENCHMARK(infer_batch1<Precision::Bf16, 4, 4, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs4+goal4-9");
+BENCHMARK(infer_batch1<Precision::Bf16, 8, 8, 9, 400, 400>)->Name("f_infer_b1_bf16/mlp-obs8+goal8-9");
+BENCHMARK(infer_batch1<Precision::Bf16, 2, 2, 9, 400, 300>)->Name("f_infer_b1_bf16/pointmass-400-300-9");
+BENCHMARK(infer_batch1<Precision::Int8, 4, 4, 9, 400, 400>)->Name("f_infer_b1_int8/mlp-obs4+goal4-9");
+BENCHMARK(infer_batch1<Precision::Int8, 8, 8, 9, 400, 400>)->Name("f_infer_b1_int8/mlp-obs8+goal8-9");
+BENCHMARK(infer_batch1<Precision::Int8, 2, 2, 9, 400, 300>)->Name("f_infer_b1_int8/pointmass-400-300-9");
 
 }  // namespace

@@ -1,12 +1,14 @@
 #include <doctest/doctest.h>
 
 #include <cstdint>
+#include <string>
 #include <type_traits>
 #include <vector>
 
 #include "../gradient_check.hpp"
 #include "gcrl/nn/activations.hpp"
 #include "gcrl/nn/bf16_inference.hpp"
+#include "gcrl/nn/int8_inference.hpp"
 #include "gcrl/nn/linear.hpp"
 #include "gcrl/nn/losses.hpp"
 #include "gcrl/nn/mlp.hpp"
@@ -161,15 +163,17 @@ TEST_CASE("mean squared error: value and gradient") {
   CHECK(testing::max_gradient_error(xs, std::span<const double>(grad.data(), std::size_t(grad.size())), f) < 1e-6);
 }
 
-// The opt-in bf16 inference copy (gcrl/nn/bf16_inference.hpp) against fp32: the logit error
-// stays within a few bf16 roundings of the logits' scale, and the greedy action agrees
-// wherever the fp32 logits are not nearly tied.
-TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up new weights") {
-  auto check = [](auto policy_tag, int seed) {
+// The opt-in reduced-precision acting copies (gcrl/nn/bf16_inference.hpp, int8_inference.hpp)
+// against fp32: the logit error stays within a few roundings of the logits' scale (bf16: 2⁻⁸,
+// int8: 1/255 of each layer's largest activation and 1/127 of each row's largest weight), and
+// the greedy action agrees wherever the fp32 logits are not nearly tied.
+template <template <class> class Actor>
+void check_acting_copy(const char* name, double error_bound, double tie_margin) {
+  auto check = [&](auto policy_tag, int seed) {
     using Policy = typename decltype(policy_tag)::type;
     Rng rng{std::uint64_t(seed)};
     Policy policy(rng);
-    Bf16Actor<Policy> actor(policy);
+    Actor<Policy> actor(policy);
     Vec<double, Policy::obs_dim> observation;
     Vec<double, Policy::goal_dim> goal;
     auto randomize = [&] {
@@ -191,13 +195,13 @@ TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up 
         agree += best == best_approx;
         typename Policy::Logits others = exact;
         others[best] = -1e30f;
-        if (exact[best] - others.maxCoeff() > 0.02 * scale) {  // not a near tie (> 2× the error bound)
+        if (exact[best] - others.maxCoeff() > tie_margin * scale) {  // not a near tie
           ++clear;
           clear_agree += best == best_approx;
         }
       }
-      MESSAGE("bf16 worst relative logit error " << worst << ", argmax agreement " << agree << "/" << samples);
-      CHECK(worst < 0.01);  // measured: ≤ 0.0026
+      MESSAGE(std::string(name) << " worst relative logit error " << worst << ", argmax agreement " << agree << "/" << samples);
+      CHECK(worst < error_bound);
       CHECK(agree >= samples * 95 / 100);
       CHECK(clear_agree == clear);
     };
@@ -218,4 +222,12 @@ TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up 
   check(std::type_identity<MlpPolicy<float, 2, 2, 9, 400, 300>>{}, 3);
   // Odd widths: an odd input count, output groups of 2 + 1 blocks, a single-block layer.
   check(std::type_identity<MlpPolicy<float, 3, 2, 5, 37, 21>>{}, 4);
+}
+
+TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up new weights") {
+  check_acting_copy<Bf16Actor>("bf16", 0.01, 0.02);  // measured: worst error ≤ 0.0026
+}
+
+TEST_CASE("Int8Actor: logits close to fp32, greedy actions agree, sync picks up new weights") {
+  check_acting_copy<Int8Actor>("int8", 0.01, 0.02);  // measured: worst error ≤ 0.0047
 }

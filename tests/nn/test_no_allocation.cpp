@@ -18,6 +18,7 @@
 #include "gcrl/nn/dropout.hpp"
 #include "gcrl/nn/layer_norm.hpp"
 #include "gcrl/nn/bf16_inference.hpp"
+#include "gcrl/nn/int8_inference.hpp"
 #include "gcrl/nn/mlp_policy.hpp"
 
 
@@ -32,7 +33,8 @@ void check_steady_state() {
   Rng rng(0);
   Policy policy(rng);
   nn::Adam<float> adam(policy.parameters(), {5e-4, 0.9, 0.999, 1e-8, 0.0});
-  nn::Bf16Actor<Policy> bf16_actor(policy);  // the opt-in reduced-precision acting path
+  nn::Bf16Actor<Policy> bf16_actor(policy);  // the opt-in reduced-precision acting paths
+  nn::Int8Actor<Policy> int8_actor(policy);
   algo::TrajectoryBuffer<2> buffer(100, 50);
   std::vector<float> states(100);
   std::vector<int> actions(50);
@@ -52,8 +54,11 @@ void check_steady_state() {
     for (int t = 0; t < 50; ++t)
       observation = env.step(policy.act(observation, goal, ActionMode::Sample, rng)).observation;
     bf16_actor.sync(policy);
+    int8_actor.sync(policy);
     for (int t = 0; t < 10; ++t)
       observation = env.step(bf16_actor.act(observation, goal, ActionMode::Greedy, rng)).observation;
+    for (int t = 0; t < 10; ++t)
+      observation = env.step(int8_actor.act(observation, goal, ActionMode::Greedy, rng)).observation;
   };
   iteration();  // warm-up: workspaces are sized here
   const long before = allocations.load();

@@ -25,8 +25,9 @@
 #include <immintrin.h>
 #endif
 
-#include "gcrl/core/categorical.hpp"
+#include "gcrl/nn/acting_copy.hpp"
 #include "gcrl/nn/activations.hpp"
+#include "gcrl/nn/gemv_layout.hpp"
 #include "gcrl/nn/mlp.hpp"
 
 namespace gcrl::nn {
@@ -57,13 +58,14 @@ class Bf16Mlp<Mlp<float, ReLU, Widths...>> {
   using Network = Mlp<float, ReLU, Widths...>;
   static constexpr std::size_t layers = Network::num_layers;
   static constexpr std::array<int, layers + 1> widths{Widths...};
-  static constexpr int pad(int n, int to) { return (n + to - 1) / to * to; }
+  using Layout = GemvLayout<2>;  // inputs in pairs: vdpbf16ps sums two per lane
+  static constexpr int pad(int n, int to) { return Layout::pad(n, to); }
   // Layer l: outputs padded to blocks of 16 (zero rows), inputs to pairs (a zero column).
-  static constexpr int blocks(std::size_t l) { return pad(widths[l + 1], 16) / 16; }
-  static constexpr int pairs(std::size_t l) { return pad(widths[l], 2) / 2; }
+  static constexpr int blocks(std::size_t l) { return Layout::blocks(widths[l + 1]); }
+  static constexpr int pairs(std::size_t l) { return Layout::runs(widths[l]); }
   static constexpr std::size_t weight_at(std::size_t l) {
     std::size_t at = 0;
-    for (std::size_t i = 0; i < l; ++i) at += std::size_t(blocks(i)) * pairs(i) * 32;
+    for (std::size_t i = 0; i < l; ++i) at += Layout::elements(widths[i + 1], widths[i]);
     return at;
   }
   static constexpr std::size_t bias_at(std::size_t l) {
@@ -76,18 +78,9 @@ class Bf16Mlp<Mlp<float, ReLU, Widths...>> {
     for (int w : widths) m = std::max(m, pad(w, 32));
     return m;
   }();
-  // Output blocks are computed in groups of 8 (then 4, 2, 1 for the rest): 8 vectors of
-  // 16 outputs, each accumulating 2 inputs per vdpbf16ps, so no horizontal sums are needed.
-  static constexpr int group_size(int blocks_left) {
-    return blocks_left >= 8 ? 8 : blocks_left >= 4 ? 4 : blocks_left >= 2 ? 2 : 1;
-  }
-  // Where W(j, p) is kept: a group of `size` blocks from block b0 holds, for each input
-  // pair q, `size` vectors [16 outputs × (input 2q, 2q+1)]; the kernel reads it in order.
+  static constexpr int group_size(int blocks_left) { return Layout::group_size(blocks_left); }
   static constexpr std::size_t at(int total_blocks, int pair_count, int j, int p) {
-    int b0 = 0;
-    while (b0 + group_size(total_blocks - b0) <= j / 16) b0 += group_size(total_blocks - b0);
-    const int size = group_size(total_blocks - b0);
-    return std::size_t(b0) * pair_count * 32 + (std::size_t(p / 2) * size + (j / 16 - b0)) * 32 + (j % 16) * 2 + p % 2;
+    return Layout::at(total_blocks, pair_count, j, p);
   }
 
  public:
@@ -231,33 +224,8 @@ class Bf16Mlp<Mlp<float, ReLU, Widths...>> {
   alignas(64) std::array<float, pad(out_features, 16)> output_{};  // (the last layer's)
 };
 
-// Acting for an MlpPolicy from a bf16 copy of its network: logits(obs, goal) and act()
-// as the policy's own, in reduced precision. sync(policy) after every weight update.
+// Acting for an MlpPolicy from a bf16 copy of its network (acting_copy.hpp).
 template <class Policy>
-class Bf16Actor {
- public:
-  using Logits = typename Policy::Logits;
-  explicit Bf16Actor(const Policy& policy) : mlp_(policy.network()) {}
-  void sync(const Policy& policy) noexcept { mlp_.sync(policy.network()); }
-
-  template <class ObsVec, class GoalVec>
-  const Logits& logits(const ObsVec& observation, const GoalVec& goal) noexcept {
-    alignas(64) float input[Policy::input_dim];
-    for (int i = 0; i < Policy::obs_dim; ++i) input[i] = float(observation[i]);
-    for (int i = 0; i < Policy::goal_dim; ++i) input[Policy::obs_dim + i] = float(goal[i]);
-    const float* out = mlp_.forward(input);
-    for (int a = 0; a < Policy::num_actions; ++a) logits_[a] = out[a];
-    return logits_;
-  }
-
-  template <class ObsVec, class GoalVec>
-  int act(const ObsVec& observation, const GoalVec& goal, ActionMode mode, Rng& rng) {
-    return select_action(logits(observation, goal), mode, rng);
-  }
-
- private:
-  Bf16Mlp<typename Policy::Network> mlp_;
-  Logits logits_;
-};
+using Bf16Actor = ActingCopy<Policy, Bf16Mlp<typename Policy::Network>>;
 
 }  // namespace gcrl::nn
