@@ -11,6 +11,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <span>
 #include <vector>
@@ -20,11 +21,14 @@
 #include "gcrl/algo/ppo.hpp"
 #include "gcrl/algo/progress_bar.hpp"
 #include "gcrl/core/random.hpp"
+#include "gcrl/env/goal_env.hpp"
+#include "gcrl/env/goal_reaching.hpp"
 #include "gcrl/env/grid_world.hpp"
 #include "gcrl/nn/actor_critic.hpp"
 #include "gcrl/nn/adam.hpp"
 #include "gcrl/nn/cell_encoder.hpp"
 #include "gcrl/nn/checkpoint.hpp"
+#include "gcrl/nn/goal_displacement_model.hpp"
 #include "gcrl/nn/goal_dynamics_model.hpp"
 
 namespace gcrl::intrinsic {
@@ -83,17 +87,18 @@ struct FitConfig {
   double learning_rate = 5e-3;
 };
 
-// Supervised training of the dynamics model on (x, y, gx, gy) → (next x, next y). Returns the
-// mean loss of the last epoch.
-template <int N>
-double fit_dynamics_model(GridDynamicsModel<N>& model, const TransitionData<N>& data, const FitConfig& config,
-                          Rng& rng) {
+// Minibatch training shared by the dynamics models: config.epochs shuffled passes over `size`
+// examples in batches of config.batch_size (the last partial batch dropped), Adam annealed
+// linearly to 0 over the run (the last epochs settle instead of jittering).
+// loss_of_batch(indices) loads those examples and returns the model's accumulate_gradients.
+// Returns the mean loss of the last epoch.
+template <class Model, class LossOfBatch>
+double fit_in_minibatches(Model& model, std::size_t size, const FitConfig& config, Rng& rng,
+                          LossOfBatch&& loss_of_batch) {
   nn::Adam<float> optimizer(model.parameters(), nn::AdamConfig{config.learning_rate, 0.9, 0.999, 1e-8, 0.0});
-  std::vector<std::size_t> order(data.size());
+  std::vector<std::size_t> order(size);
   for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
   const auto batch = static_cast<std::size_t>(config.batch_size);
-  Rows<float, 4> inputs(config.batch_size, 4);
-  std::vector<int> targets(batch * 2);
   double epoch_loss = 0.0;
   const auto total_steps = std::int64_t(config.epochs) * std::int64_t(order.size() / batch);
   std::int64_t step = 0;
@@ -102,22 +107,33 @@ double fit_dynamics_model(GridDynamicsModel<N>& model, const TransitionData<N>& 
     double total = 0.0;
     std::size_t batches = 0;
     for (std::size_t start = 0; start + batch <= order.size(); start += batch) {
-      for (std::size_t k = 0; k < batch; ++k) {
-        const std::size_t i = order[start + k];
-        inputs.row(Eigen::Index(k)) = data.observations[i].transpose().template cast<float>();
-        targets[2 * k] = data.next_cells[i].x;
-        targets[2 * k + 1] = data.next_cells[i].y;
-      }
-      // Linearly annealed to 0 over the run: the last epochs settle instead of jittering.
       optimizer.set_learning_rate(config.learning_rate * (1.0 - double(step++) / double(total_steps)));
       model.parameters().zero_grad();
-      total += model.accumulate_gradients(inputs, targets);
+      total += loss_of_batch(std::span<const std::size_t>(order.data() + start, batch));
       optimizer.step(model.parameters());
       ++batches;
     }
     epoch_loss = batches > 0 ? total / double(batches) : 0.0;
   }
   return epoch_loss;
+}
+
+// Supervised training of the dynamics model on (x, y, gx, gy) → (next x, next y). Returns the
+// mean loss of the last epoch.
+template <int N>
+double fit_dynamics_model(GridDynamicsModel<N>& model, const TransitionData<N>& data, const FitConfig& config,
+                          Rng& rng) {
+  Rows<float, 4> inputs(config.batch_size, 4);
+  std::vector<int> targets(std::size_t(config.batch_size) * 2);
+  return fit_in_minibatches(model, data.size(), config, rng, [&](std::span<const std::size_t> indices) {
+    for (std::size_t k = 0; k < indices.size(); ++k) {
+      const std::size_t i = indices[k];
+      inputs.row(Eigen::Index(k)) = data.observations[i].transpose().template cast<float>();
+      targets[2 * k] = data.next_cells[i].x;
+      targets[2 * k + 1] = data.next_cells[i].y;
+    }
+    return model.accumulate_gradients(inputs, targets);
+  });
 }
 
 // Share of pairs whose next cell (both coordinates) the model predicts exactly.
@@ -180,5 +196,104 @@ struct GridNextCellPredictor {
 
 template <int N>
 using IntrinsicGridWorld = algo::IntrinsicReward<env::GridWorld<N>, GridNextCellPredictor<N>>;
+
+// ---- any GoalEnv: the latent is the achieved goal ----------------------------------------
+//
+// Beyond the gridworld (the report stops there): for a GoalEnv run as a sparse-reward task
+// (env::GoalReaching), z is the achieved goal (for the point mass its position), and the
+// dynamics model is the regression nn::GoalDisplacementModel over (z_t, g), which predicts
+// the step z_{t+1} − z_t. Eq. 32 then reads r_t = −‖z_t + P(z_t, g) − z_{t+1}‖².
+
+template <env::GoalEnv Env>
+using DisplacementModel = nn::GoalDisplacementModel<float, 2 * Env::goal_dim, Env::goal_dim>;
+
+// (z_t, g) of an observation of GoalReaching<Env>.
+template <env::GoalEnv Env>
+Vec<double, 2 * Env::goal_dim> latent_and_goal(const typename env::GoalReaching<Env>::Observation& observation) {
+  using Task = env::GoalReaching<Env>;
+  Vec<double, 2 * Env::goal_dim> joined;
+  joined << Env::achieved_goal(Task::inner_observation(observation)), Task::goal_of(observation);
+  return joined;
+}
+
+// ((z_t, g), z_{t+1} − z_t) pairs; no actions are kept.
+template <env::GoalEnv Env>
+struct DisplacementData {
+  std::vector<Vec<double, 2 * Env::goal_dim>> inputs;
+  std::vector<Vec<double, Env::goal_dim>> steps;
+  std::size_t size() const { return inputs.size(); }
+};
+
+// behaviour(observation of GoalReaching<Env>, rng) → action, for `count` steps of whole
+// episodes back to back (the last one cut).
+template <env::GoalEnv Env, class Behaviour>
+DisplacementData<Env> collect_displacements(std::size_t count, const Behaviour& behaviour, Rng& rng) {
+  DisplacementData<Env> data;
+  data.inputs.reserve(count);
+  data.steps.reserve(count);
+  env::GoalReaching<Env> task;
+  auto observation = task.reset(rng);
+  while (data.size() < count) {
+    const auto result = task.step(behaviour(observation, rng));
+    const auto input = latent_and_goal<Env>(observation);
+    data.inputs.push_back(input);
+    data.steps.push_back(latent_and_goal<Env>(result.observation).template head<Env::goal_dim>() -
+                         input.template head<Env::goal_dim>());
+    observation = (result.terminated || result.truncated) ? task.reset(rng) : result.observation;
+  }
+  return data;
+}
+
+template <env::GoalEnv Env>
+double fit_displacement_model(DisplacementModel<Env>& model, const DisplacementData<Env>& data,
+                              const FitConfig& config, Rng& rng) {
+  constexpr int G = Env::goal_dim;
+  Rows<float, 2 * G> inputs(config.batch_size, 2 * G);
+  Rows<float, G> steps(config.batch_size, G);
+  return fit_in_minibatches(model, data.size(), config, rng, [&](std::span<const std::size_t> indices) {
+    for (std::size_t k = 0; k < indices.size(); ++k) {
+      inputs.row(Eigen::Index(k)) = data.inputs[indices[k]].transpose().template cast<float>();
+      steps.row(Eigen::Index(k)) = data.steps[indices[k]].transpose().template cast<float>();
+    }
+    return model.accumulate_gradients(inputs, steps);
+  });
+}
+
+// Root mean square of the prediction error ‖P(z_t, g) − (z_{t+1} − z_t)‖ over the pairs, and,
+// for scale, of the steps themselves (the error of predicting no motion).
+struct DisplacementError {
+  double model_rms = 0.0;
+  double no_motion_rms = 0.0;
+};
+
+template <env::GoalEnv Env>
+DisplacementError displacement_error(const DisplacementModel<Env>& model, const DisplacementData<Env>& data) {
+  DisplacementError error;
+  for (std::size_t i = 0; i < data.size(); ++i) {
+    error.model_rms += (model.predict_step(data.inputs[i]) - data.steps[i]).squaredNorm();
+    error.no_motion_rms += data.steps[i].squaredNorm();
+  }
+  const double n = double(std::max<std::size_t>(data.size(), 1));
+  error.model_rms = std::sqrt(error.model_rms / n);
+  error.no_motion_rms = std::sqrt(error.no_motion_rms / n);
+  return error;
+}
+
+// The displacement model as eq. 32's predictor on GoalReaching<Env>.
+template <env::GoalEnv Env>
+struct DisplacementPredictor {
+  const DisplacementModel<Env>* model = nullptr;
+
+  Vec<double, Env::goal_dim> predict_next(const typename env::GoalReaching<Env>::Observation& observation) const {
+    const auto input = latent_and_goal<Env>(observation);
+    return input.template head<Env::goal_dim>() + model->predict_step(input);
+  }
+  static Vec<double, Env::goal_dim> latent(const typename env::GoalReaching<Env>::Observation& observation) {
+    return Env::achieved_goal(env::GoalReaching<Env>::inner_observation(observation));
+  }
+};
+
+template <env::GoalEnv Env>
+using IntrinsicGoalReaching = algo::IntrinsicReward<env::GoalReaching<Env>, DisplacementPredictor<Env>>;
 
 }  // namespace gcrl::intrinsic

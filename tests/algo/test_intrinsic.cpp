@@ -6,6 +6,8 @@
 
 #include <filesystem>
 
+#include "gcrl/env/discretized.hpp"
+#include "gcrl/env/point_mass.hpp"
 #include "gcrl/intrinsic.hpp"
 
 namespace {
@@ -111,4 +113,98 @@ TEST_CASE("Dynamics model: next-cell accuracy on held-out gridworld data") {
   gcrl::nn::load_weights(path, loaded);
   CHECK(intrinsic::next_cell_accuracy<10>(loaded, held_out) == accuracy);
   std::filesystem::remove(path);
+}
+
+// ---- beyond the gridworld: a GoalEnv as a sparse-reward task, continuous latents ----------
+
+namespace {
+using EmptyPointMass = gcrl::env::Discretized<gcrl::env::PointMass<gcrl::env::Layout::Empty>>;
+using EmptyTask = gcrl::env::GoalReaching<EmptyPointMass>;
+
+// Full force toward the goal on each axis (digit 2: +1, 0: −1, 1: none), with ε-uniform noise.
+struct TowardGoal {
+  double epsilon = 0.0;
+  int operator()(const EmptyTask::Observation& observation, Rng& rng) const {
+    if (epsilon > 0 && rng.uniform() < epsilon) return int(rng.below(EmptyTask::num_actions));
+    int action = 0, place = 1;
+    for (int d = 0; d < 2; ++d) {
+      const double gap = observation[2 + d] - observation[d];
+      action += (gap > 0.02 ? 2 : gap < -0.02 ? 0 : 1) * place;
+      place *= 3;
+    }
+    return action;
+  }
+};
+}  // namespace
+
+TEST_CASE("GoalReaching: reward 1 and termination on reaching the goal, truncation after 50 steps") {
+  static_assert(gcrl::env::Environment<EmptyTask> && gcrl::env::DiscreteActions<EmptyTask>);
+  static_assert(EmptyTask::obs_dim == 4 && EmptyTask::num_actions == 9);
+  Rng rng(3);
+  EmptyTask task;
+  int reached = 0;
+  for (int episode = 0; episode < 20; ++episode) {
+    auto observation = task.reset(rng);
+    CHECK(EmptyTask::goal_of(observation) == task.goal());
+    for (int t = 1;; ++t) {
+      const auto result = task.step(TowardGoal{}(observation, rng));
+      const double distance = (EmptyTask::goal_of(result.observation) - result.observation.head<2>()).norm();
+      CHECK(result.reward == (distance < EmptyPointMass::success_threshold ? 1.0 : 0.0));
+      CHECK(task.last_step_succeeded() == (result.reward == 1.0));
+      CHECK(result.terminated == task.last_step_succeeded());
+      CHECK(result.truncated == (!result.terminated && t == 50));
+      observation = result.observation;
+      if (result.terminated || result.truncated) {
+        reached += result.terminated;
+        break;
+      }
+    }
+  }
+  MESSAGE("toward-goal behaviour reached " << reached << " of 20 goals");
+  CHECK(reached >= 18);
+  // With no force the ball stays at its start, so the episode runs out unless the goal is there.
+  task.reset(rng);
+  int steps = 0;
+  for (bool done = false; !done;) {
+    const auto result = task.step(4);  // digits (1, 1): no force
+    ++steps;
+    done = result.terminated || result.truncated;
+    if (done) CHECK(result.truncated);
+  }
+  CHECK(steps == 50);
+  CHECK_THROWS_AS(EmptyTask(EmptyPointMass{}, 0), gcrl::Error);
+}
+
+TEST_CASE("Displacement model: predicts the point mass's next position from (z, g) without actions") {
+  Rng data_rng(11);
+  const TowardGoal behaviour{0.2};
+  const auto train = intrinsic::collect_displacements<EmptyPointMass>(20'000, behaviour, data_rng);
+  const auto held_out = intrinsic::collect_displacements<EmptyPointMass>(5'000, behaviour, data_rng);
+  Rng rng(12);
+  intrinsic::DisplacementModel<EmptyPointMass> model(rng, 2.0, 0.02);
+  const double loss = intrinsic::fit_displacement_model<EmptyPointMass>(model, train, intrinsic::FitConfig{5, 32, 3e-3}, rng);
+  const auto error = intrinsic::displacement_error<EmptyPointMass>(model, held_out);
+  MESSAGE("displacement model: loss " << loss << ", held-out RMS step error " << error.model_rms
+                                      << " against " << error.no_motion_rms << " for no motion");
+  // The velocity is not in (z, g) and a fifth of the actions are random, so the step is not a
+  // function of the input; the model must still explain most of it.
+  CHECK(error.model_rms < 0.6 * error.no_motion_rms);  // measured: 0.031 against 0.057
+
+  // As eq. 32's predictor: ẑ = z + predicted step, and the reward is −‖ẑ − z'‖² ≤ 0, zero on
+  // the step that ends the episode; the task's success passes through.
+  const intrinsic::DisplacementPredictor<EmptyPointMass> predictor{&model};
+  intrinsic::IntrinsicGoalReaching<EmptyPointMass> task(EmptyTask{}, predictor);
+  auto observation = task.reset(rng);
+  CHECK(predictor.latent(observation) == observation.head<2>());
+  int successes = 0;
+  for (int t = 0; t < 500; ++t) {
+    const auto expected = predictor.predict_next(observation);
+    const auto result = task.step(TowardGoal{}(observation, rng));
+    const bool ended = result.terminated || result.truncated;
+    CHECK(result.reward == doctest::Approx(ended ? 0.0 : -(expected - result.observation.head<2>()).squaredNorm()));
+    CHECK(result.terminated == task.last_step_succeeded());
+    successes += task.last_step_succeeded();
+    observation = ended ? task.reset(rng) : result.observation;
+  }
+  CHECK(successes > 0);
 }

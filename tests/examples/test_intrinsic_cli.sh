@@ -30,6 +30,17 @@ done
 [[ -s "$work/intrinsic-ppo/dynamics.safetensors" && -s "$work/intrinsic-ppo/encoder.safetensors" ]] ||
   fail "intrinsic-ppo: no model checkpoints"
 
+# Past the report: pointmass-rooms as a sparse-reward task, the displacement model as P.
+expect_refusal "--behaviour shortest-path is for the gridworld" --env pointmass-rooms --behaviour shortest-path \
+  --out "$work/x"
+"$intrinsic" --env pointmass-rooms --method intrinsic-ppo --steps 2048 --seed 1 --dynamics-data 2000 \
+  --dynamics-epochs 1 --behaviour-steps 1024 --quiet --out "$work/rooms" > /dev/null 2>&1 ||
+  fail "pointmass-rooms intrinsic-ppo did not run"
+[[ $(wc -l < "$work/rooms/curve.csv") -eq 5 && -s "$work/rooms/dynamics.safetensors" ]] ||
+  fail "pointmass-rooms: curve or dynamics checkpoint missing"
+grep -q '"env": "pointmass-rooms"' "$work/rooms/summary.json" || fail "pointmass-rooms: summary.json"
+grep -q '"dynamics_step_rms": [0-9]' "$work/rooms/summary.json" || fail "pointmass-rooms: no step error in summary.json"
+
 "$intrinsic" --method ppo --steps 2048 --seed 1 --quiet --out "$work/again" > /dev/null 2>&1
 cmp -s <(cut -d, -f1-3 "$work/ppo/curve.csv") <(cut -d, -f1-3 "$work/again/curve.csv") ||
   fail "the same seed gave a different curve"

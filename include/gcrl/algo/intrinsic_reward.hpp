@@ -32,22 +32,8 @@ concept NextLatentPredictor = requires(const P& predictor, const typename Env::O
   { (predictor.predict_next(observation) - predictor.latent(observation)).squaredNorm() } -> std::convertible_to<double>;
 };
 
-namespace detail {
-// The wrapped environment's action space, forwarded so the wrapper is an Environment of the same kind.
-template <class Env, bool Discrete = env::DiscreteActions<Env>>
-struct ActionSpace {
-  static constexpr int num_actions = Env::num_actions;
-};
-template <class Env>
-struct ActionSpace<Env, false> {
-  static constexpr int action_dim = Env::action_dim;
-  static constexpr double action_low = Env::action_low;
-  static constexpr double action_high = Env::action_high;
-};
-}  // namespace detail
-
 template <env::Environment Env, NextLatentPredictor<Env> Predictor>
-class IntrinsicReward : public detail::ActionSpace<Env> {
+class IntrinsicReward : public env::ActionSpaceOf<Env> {
  public:
   using Inner = Env;
   using Observation = typename Env::Observation;

@@ -43,4 +43,17 @@ concept Environment = requires(E env, Rng& rng, const typename E::Action& action
   { env.step(action) } -> std::same_as<StepResult<typename E::Observation>>;
 };
 
+// The action space of Env as static members (num_actions, or action_dim, action_low and
+// action_high), for wrappers to inherit so that they are Environments of the same kind.
+template <class Env, bool Discrete = DiscreteActions<Env>>
+struct ActionSpaceOf {
+  static constexpr int num_actions = Env::num_actions;
+};
+template <class Env>
+struct ActionSpaceOf<Env, false> {
+  static constexpr int action_dim = Env::action_dim;
+  static constexpr double action_low = Env::action_low;
+  static constexpr double action_high = Env::action_high;
+};
+
 }  // namespace gcrl::env
