@@ -8,6 +8,9 @@
 // order of the reference notebook's state predictor), otherwise it takes a uniform random
 // action. (The report collected 250k pairs with a trained PPO agent instead.) The dynamics
 // model learns the next cell from (x, y, gx, gy) / N.
+//
+// The end of this file does the same for any GoalEnv run as a sparse-reward task
+// (env::GoalReaching), with the achieved goal as the latent and a regression dynamics model.
 #pragma once
 
 #include <algorithm>
