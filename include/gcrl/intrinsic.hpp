@@ -66,19 +66,28 @@ struct TransitionData {
   std::size_t size() const { return observations.size(); }
 };
 
+// `count` steps of behaviour(observation, rng) → action in env, whole episodes back to back
+// (the last one cut); record(observation, result) sees each step.
+template <class Env, class Behaviour, class Record>
+void roll_out(Env& env, std::size_t count, const Behaviour& behaviour, Rng& rng, Record&& record) {
+  auto observation = env.reset(rng);
+  for (std::size_t i = 0; i < count; ++i) {
+    const auto result = env.step(behaviour(observation, rng));
+    record(observation, result);
+    observation = (result.terminated || result.truncated) ? env.reset(rng) : result.observation;
+  }
+}
+
 template <int N, class Behaviour>
 TransitionData<N> collect_transitions(std::size_t count, const Behaviour& behaviour, Rng& rng) {
   TransitionData<N> data;
   data.observations.reserve(count);
   data.next_cells.reserve(count);
   env::GridWorld<N> grid;
-  auto observation = grid.reset(rng);
-  while (data.size() < count) {
-    const auto result = grid.step(behaviour(observation, rng));
+  roll_out(grid, count, behaviour, rng, [&](const auto& observation, const auto&) {
     data.observations.push_back(observation);
     data.next_cells.push_back(grid.agent());
-    observation = (result.terminated || result.truncated) ? grid.reset(rng) : result.observation;
-  }
+  });
   return data;
 }
 
@@ -227,23 +236,19 @@ struct DisplacementData {
   std::size_t size() const { return inputs.size(); }
 };
 
-// behaviour(observation of GoalReaching<Env>, rng) → action, for `count` steps of whole
-// episodes back to back (the last one cut).
+// behaviour(observation of GoalReaching<Env>, rng) → action, for `count` steps.
 template <env::GoalEnv Env, class Behaviour>
 DisplacementData<Env> collect_displacements(std::size_t count, const Behaviour& behaviour, Rng& rng) {
   DisplacementData<Env> data;
   data.inputs.reserve(count);
   data.steps.reserve(count);
   env::GoalReaching<Env> task;
-  auto observation = task.reset(rng);
-  while (data.size() < count) {
-    const auto result = task.step(behaviour(observation, rng));
+  roll_out(task, count, behaviour, rng, [&](const auto& observation, const auto& result) {
     const auto input = latent_and_goal<Env>(observation);
     data.inputs.push_back(input);
     data.steps.push_back(latent_and_goal<Env>(result.observation).template head<Env::goal_dim>() -
                          input.template head<Env::goal_dim>());
-    observation = (result.terminated || result.truncated) ? task.reset(rng) : result.observation;
-  }
+  });
   return data;
 }
 
