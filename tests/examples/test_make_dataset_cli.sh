@@ -63,15 +63,7 @@ info=$("$make_dataset" --inspect "$work/cheetah/halfcheetah_medium-replay-gcrl.h
 [[ $(field "$info" terminals) == 0 && $(field "$info" discontinuities) == 0 ]] || fail "halfcheetah medium-replay: $info"
 
 # Killed during training (after its 7th evaluation, updates running since step 1000), then resumed.
-"$make_dataset" --env hopper "${tiny[@]}" --out "$work/killed" > /dev/null 2>&1 &
-pid=$!
-for _ in $(seq 1 600); do
-  if [[ -f "$work/killed/hopper-sac/curve.csv" ]] && (( $(wc -l < "$work/killed/hopper-sac/curve.csv") >= 7 )); then break; fi
-  sleep 0.05
-done
-kill -9 "$pid" 2> /dev/null || true
-wait "$pid" 2> /dev/null || true
-[[ -f "$work/killed/hopper-sac/checkpoint.safetensors" ]] || fail "no checkpoint after the kill"
+run_and_kill "$work/killed/hopper-sac" 7 --env hopper "${tiny[@]}" --out "$work/killed"
 [[ ! -f "$work/killed/hopper_reference-gcrl.json" ]] || fail "the killed run had already finished: make it longer"
 "$make_dataset" --resume "$work/killed/hopper-sac" > /dev/null 2>&1 || fail "the resumed run failed"
 for dataset in expert medium medium-replay; do
