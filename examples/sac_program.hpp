@@ -37,6 +37,7 @@
 #include <vector>
 
 #include "command_line.hpp"
+#include "gcrl/algo/csv_file.hpp"
 #include "gcrl/data/normalized_score.hpp"
 #include "gcrl/env/half_cheetah.hpp"
 #include "gcrl/env/hopper.hpp"
@@ -306,29 +307,13 @@ class Recorder {
       "actor_loss,alpha,wall_seconds";
 
   Recorder(const Settings& settings, ResumableEpisode<Env>& env, const Agent& agent, std::int64_t resume_step)
-      : settings_(settings), env_(env), agent_(agent), interactive_(isatty(fileno(stderr)) != 0) {
-    const auto curve = settings.out / "curve.csv";
-    std::vector<std::string> kept;
-    if (resume_step >= 0) {
-      std::ifstream in(curve);
-      std::string line;
-      std::getline(in, line);
-      while (std::getline(in, line))
-        if (!line.empty() && std::stoll(line.substr(0, line.find(','))) <= resume_step) kept.push_back(line);
-      read_state(resume_step);
-    }
-    curve_ = std::fopen(curve.c_str(), "w");
-    if (!curve_) throw gcrl::Error("cannot open '" + curve.string() + "' for writing");
-    std::fprintf(curve_, "%s\n", header);
-    for (const auto& line : kept) std::fprintf(curve_, "%s\n", line.c_str());
-    std::fflush(curve_);
+      : settings_(settings), env_(env), agent_(agent), curve_(settings.out / "curve.csv", header, resume_step),
+        interactive_(isatty(fileno(stderr)) != 0) {
+    if (resume_step >= 0) read_state(resume_step);
     if (!settings.snapshot_dir.empty()) std::filesystem::create_directories(settings.snapshot_dir);
   }
   Recorder(const Recorder&) = delete;
   Recorder& operator=(const Recorder&) = delete;
-  ~Recorder() {
-    if (curve_) std::fclose(curve_);
-  }
 
   const std::vector<EvaluationRecord>& evaluations() const { return evaluations_; }
   const EpisodeEnds& episode_ends() const { return ends_; }
@@ -376,13 +361,12 @@ class Recorder {
     if (episodes_since_evaluation_ > 0)
       std::snprintf(episode_return, sizeof episode_return, "%.6f",
                     returns_since_evaluation_ / double(episodes_since_evaluation_));
-    std::fprintf(curve_, "%lld,%.6f,%.6f,%.2f,%.4f,%s,%lld,%lld,%.6f,%.6f,%.6f,%.3f\n",
-                 static_cast<long long>(event.step), result.mean_return, result.std_return, result.mean_length,
-                 gcrl::data::normalized_score(result.mean_return, settings_.reference), episode_return,
-                 static_cast<long long>(run.episodes), static_cast<long long>(event.gradient_steps),
-                 event.last_update.critic_loss, event.last_update.actor_loss, event.last_update.alpha,
-                 event.wall_seconds);
-    std::fflush(curve_);
+    curve_.row("%lld,%.6f,%.6f,%.2f,%.4f,%s,%lld,%lld,%.6f,%.6f,%.6f,%.3f", static_cast<long long>(event.step),
+               result.mean_return, result.std_return, result.mean_length,
+               gcrl::data::normalized_score(result.mean_return, settings_.reference), episode_return,
+               static_cast<long long>(run.episodes), static_cast<long long>(event.gradient_steps),
+               event.last_update.critic_loss, event.last_update.actor_loss, event.last_update.alpha,
+               event.wall_seconds);
     returns_since_evaluation_ = 0.0;
     episodes_since_evaluation_ = 0;
     if (!settings_.snapshot_dir.empty())
@@ -436,7 +420,7 @@ class Recorder {
   const Settings& settings_;
   ResumableEpisode<Env>& env_;
   const Agent& agent_;
-  std::FILE* curve_ = nullptr;
+  gcrl::algo::CsvFile curve_;
   std::vector<EvaluationRecord> evaluations_;
   EpisodeEnds ends_;
   double returns_since_evaluation_ = 0.0;

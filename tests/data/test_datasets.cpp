@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "../file_helpers.hpp"
 #include "gcrl/data/normalized_score.hpp"
 #include "gcrl/data/offline_dataset.hpp"
 #if GCRL_TEST_HDF5
@@ -20,14 +21,7 @@ using namespace gcrl::data;
 
 namespace {
 
-std::string error_of(auto&& f) {
-  try {
-    f();
-  } catch (const gcrl::Error& e) {
-    return e.what();
-  }
-  return "";
-}
+using testing::error_of;
 
 bool contains(const std::string& text, const std::string& part) { return text.find(part) != std::string::npos; }
 
@@ -196,22 +190,12 @@ TEST_CASE("normalized score: D4RL's formula and reference scores") {
 
 namespace {
 
-std::filesystem::path temp_file(const std::string& name) {
-  auto dir = std::filesystem::temp_directory_path() / "gcrl_test_data";
-  std::filesystem::create_directories(dir);
-  return dir / name;
-}
+std::filesystem::path temp_file(const std::string& name) { return testing::temp_file("gcrl_test_data", name); }
 
 std::filesystem::path fixture(const std::string& name) { return std::filesystem::path(GCRL_FIXTURE_DIR) / name; }
 
-std::string read_bytes(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), {}};
-}
-
-void write_bytes(const std::filesystem::path& path, const std::string& bytes) {
-  std::ofstream(path, std::ios::binary) << bytes;
-}
+using testing::read_bytes;
+using testing::write_bytes;
 
 using hdf5::Handle;
 

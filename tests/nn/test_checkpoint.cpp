@@ -4,6 +4,7 @@
 #include <fstream>
 #include <string>
 
+#include "../file_helpers.hpp"
 #include "gcrl/nn/checkpoint.hpp"
 #include "gcrl/nn/mlp_policy.hpp"
 
@@ -12,29 +13,10 @@ using namespace gcrl::nn;
 
 namespace {
 
-std::filesystem::path temp_file(const std::string& name) {
-  auto dir = std::filesystem::temp_directory_path() / "gcrl_test_checkpoint";
-  std::filesystem::create_directories(dir);
-  return dir / name;
-}
-
-std::string read_bytes(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), {}};
-}
-
-void write_bytes(const std::filesystem::path& path, const std::string& bytes) {
-  std::ofstream(path, std::ios::binary) << bytes;
-}
-
-std::string error_of(auto&& f) {
-  try {
-    f();
-  } catch (const gcrl::Error& e) {
-    return e.what();
-  }
-  return "";
-}
+std::filesystem::path temp_file(const std::string& name) { return testing::temp_file("gcrl_test_checkpoint", name); }
+using testing::error_of;
+using testing::read_bytes;
+using testing::write_bytes;
 
 using SmallPolicy = MlpPolicy<float, 2, 2, 9, 16, 8>;
 

@@ -2,12 +2,10 @@
 // (success and return over the training episodes that ended in the update's rollout).
 #pragma once
 
-#include <cstdio>
 #include <filesystem>
-#include <string>
 
+#include "gcrl/algo/csv_file.hpp"
 #include "gcrl/algo/ppo.hpp"
-#include "gcrl/core/error.hpp"
 
 namespace gcrl::algo {
 
@@ -15,23 +13,15 @@ class EpisodeCurveWriter {
  public:
   static constexpr const char* header = "step,success_ratio,episode_return,wall_seconds";
 
-  explicit EpisodeCurveWriter(const std::filesystem::path& path) : out_(std::fopen(path.c_str(), "w")) {
-    if (!out_) throw Error("cannot open '" + path.string() + "' for writing");
-    std::fprintf(out_, "%s\n", header);
-    std::fflush(out_);
-  }
-  EpisodeCurveWriter(const EpisodeCurveWriter&) = delete;
-  EpisodeCurveWriter& operator=(const EpisodeCurveWriter&) = delete;
-  ~EpisodeCurveWriter() { std::fclose(out_); }
+  explicit EpisodeCurveWriter(const std::filesystem::path& path) : file_(path, header) {}
 
   void on_update(const ppo::UpdateEvent& event) {
-    std::fprintf(out_, "%lld,%.6f,%.6f,%.3f\n", static_cast<long long>(event.step), event.success_ratio,
-                 event.episode_return, event.wall_seconds);
-    std::fflush(out_);
+    file_.row("%lld,%.6f,%.6f,%.3f", static_cast<long long>(event.step), event.success_ratio, event.episode_return,
+              event.wall_seconds);
   }
 
  private:
-  std::FILE* out_;
+  CsvFile file_;
 };
 
 }  // namespace gcrl::algo

@@ -279,7 +279,7 @@ DynamicRows<S> read_floats(const DatasetInfo& info, Eigen::Index rows, Eigen::In
   }
 }
 
-// terminals / timeouts: h5py's bool enum (FALSE=0, TRUE=1) or an integer type holding 0/1.
+// The native integer type of `size` bytes, or H5I_INVALID_HID.
 inline hid_t native_integer(std::size_t size, bool is_signed) {
   switch (size) {
     case 1: return is_signed ? H5T_NATIVE_INT8 : H5T_NATIVE_UINT8;
@@ -288,6 +288,19 @@ inline hid_t native_integer(std::size_t size, bool is_signed) {
     case 8: return is_signed ? H5T_NATIVE_INT64 : H5T_NATIVE_UINT64;
     default: return H5I_INVALID_HID;
   }
+}
+
+// h5py's bool: an enum FALSE = 0, TRUE = 1 over `base`, an integer type of `size` bytes in
+// native byte order (the file type H5T_STD_I8LE has one byte, so its order does not matter).
+inline Handle bool_enum(hid_t base, std::size_t size, const std::string& what) {
+  Handle type(H5Tenum_create(base), H5Tclose, what);
+  std::vector<unsigned char> value(size, 0);
+  check(H5Tenum_insert(type.get(), "FALSE", value.data()), what);
+  const std::int64_t one = 1;  // 1 in the native integer of `size` bytes (little- or big-endian host)
+  std::memcpy(value.data(), reinterpret_cast<const unsigned char*>(&one) +
+                                (std::endian::native == std::endian::big ? 8 - size : 0), size);
+  check(H5Tenum_insert(type.get(), "TRUE", value.data()), what);
+  return type;
 }
 
 // terminals / timeouts: h5py's bool enum (FALSE=0, TRUE=1) or an integer type holding 0/1.
@@ -325,13 +338,7 @@ inline Flags read_flags(const DatasetInfo& info, Eigen::Index rows, const std::s
       is_bool = ok && ((member == "FALSE" && v == 0) || (member == "TRUE" && v == 1));
     }
     if (!is_bool) throw Error(where + key + " is an enum other than h5py's bool {FALSE: 0, TRUE: 1}");
-    memory_type = Handle(H5Tenum_create(integer), H5Tclose, where + key + ": cannot create the bool type");
-    std::vector<unsigned char> value(size, 0);
-    check(H5Tenum_insert(memory_type.get(), "FALSE", value.data()), where + key + ": cannot create the bool type");
-    const std::int64_t one = 1;  // 1 in the native integer of `size` bytes (little- or big-endian host)
-    std::memcpy(value.data(), reinterpret_cast<const unsigned char*>(&one) +
-                                  (std::endian::native == std::endian::big ? 8 - size : 0), size);
-    check(H5Tenum_insert(memory_type.get(), "TRUE", value.data()), where + key + ": cannot create the bool type");
+    memory_type = bool_enum(integer, size, where + key + ": cannot create the bool type");
   } else {
     memory_type = Handle(H5Tcopy(integer), H5Tclose, where + key + ": cannot create a memory type");
   }
@@ -397,8 +404,8 @@ class Writer {
 
   // numpy bool as h5py stores it: an enum over int8, FALSE = 0, TRUE = 1.
   void flags(const std::string& key, const Flags& values) {
-    const Handle file_type = bool_enum(H5T_STD_I8LE);
-    const Handle memory_type = bool_enum(H5T_NATIVE_INT8);
+    const Handle file_type = bool_enum(H5T_STD_I8LE, 1, where_ + "cannot create the bool type");
+    const Handle memory_type = bool_enum(H5T_NATIVE_INT8, 1, where_ + "cannot create the bool type");
     std::vector<std::int8_t> bytes(static_cast<std::size_t>(values.size()));
     for (Eigen::Index i = 0; i < values.size(); ++i) bytes[static_cast<std::size_t>(i)] = values[i] ? 1 : 0;
     array(key, file_type.get(), memory_type.get(), bytes.data(), values.size(), 1, true);
@@ -424,14 +431,6 @@ class Writer {
   }
 
  private:
-  Handle bool_enum(hid_t base) {
-    Handle type(H5Tenum_create(base), H5Tclose, where_ + "cannot create the bool type");
-    const std::int8_t false_value = 0, true_value = 1;
-    check(H5Tenum_insert(type.get(), "FALSE", &false_value), where_ + "cannot create the bool type");
-    check(H5Tenum_insert(type.get(), "TRUE", &true_value), where_ + "cannot create the bool type");
-    return type;
-  }
-
   void array(const std::string& key, hid_t file_type, hid_t memory_type, const void* data, Eigen::Index rows,
              Eigen::Index cols, bool vector) {
     const int rank = vector ? 1 : 2;
@@ -602,10 +601,6 @@ OfflineDataset<S> read_d4rl_hdf5(const std::filesystem::path& path) {
     if (!hdf5::link_exists(file.get(), key, where)) return std::nullopt;
     return hdf5::open_dataset(file.get(), key, where);
   };
-  const auto rows_match = [&](Eigen::Index rows, Eigen::Index n, const std::string& key) {
-    if (rows != n)
-      throw Error(where + key + " has " + std::to_string(rows) + " rows, observations " + std::to_string(n));
-  };
 
   // Every shape first, so a mismatch is reported before anything large is read.
   const auto observations = require("observations");
@@ -619,13 +614,13 @@ OfflineDataset<S> read_d4rl_hdf5(const std::filesystem::path& path) {
 
   const auto [n, obs_dim] = hdf5::checked_shape(observations, "observations", where, false);
   const auto [action_rows, act_dim] = hdf5::checked_shape(actions, "actions", where, false);
-  rows_match(action_rows, n, "actions");
-  rows_match(hdf5::checked_shape(rewards, "rewards", where, true).first, n, "rewards");
-  rows_match(hdf5::checked_shape(terminals, "terminals", where, true).first, n, "terminals");
-  rows_match(hdf5::checked_shape(timeouts, "timeouts", where, true).first, n, "timeouts");
+  detail::check_rows(action_rows, n, where, "actions");
+  detail::check_rows(hdf5::checked_shape(rewards, "rewards", where, true).first, n, where, "rewards");
+  detail::check_rows(hdf5::checked_shape(terminals, "terminals", where, true).first, n, where, "terminals");
+  detail::check_rows(hdf5::checked_shape(timeouts, "timeouts", where, true).first, n, where, "timeouts");
   if (next_observations) {
     const auto [rows, cols] = hdf5::checked_shape(*next_observations, "next_observations", where, false);
-    rows_match(rows, n, "next_observations");
+    detail::check_rows(rows, n, where, "next_observations");
     if (cols != obs_dim)
       throw Error(where + "next_observations has " + std::to_string(cols) + " columns, observations " +
                   std::to_string(obs_dim));
@@ -634,12 +629,12 @@ OfflineDataset<S> read_d4rl_hdf5(const std::filesystem::path& path) {
   if (qpos) {
     Eigen::Index rows = 0;
     std::tie(rows, qpos_dim) = hdf5::checked_shape(*qpos, "infos/qpos", where, false);
-    rows_match(rows, n, "infos/qpos");
+    detail::check_rows(rows, n, where, "infos/qpos");
   }
   if (qvel) {
     Eigen::Index rows = 0;
     std::tie(rows, qvel_dim) = hdf5::checked_shape(*qvel, "infos/qvel", where, false);
-    rows_match(rows, n, "infos/qvel");
+    detail::check_rows(rows, n, where, "infos/qvel");
   }
 
   DatasetArrays<S> arrays;
