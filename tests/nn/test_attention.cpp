@@ -334,16 +334,18 @@ TEST_CASE("attention kernels: Direct and Flash equal the definition under every 
   }
 }
 
-TEST_CASE("attention kernels: Direct and Flash backward agree (float, default tiles, T = 200)") {
+TEST_CASE("attention kernels: Direct and Flash backward agree (float, default tiles, T = 200, with and without dropout)") {
   Rng rng(22);
   const int batch = 2, heads = 2, dh = 16, t = 200, ld = heads * dh;
   std::vector<float> q(std::size_t(batch * t * ld)), k(q.size()), v(q.size()), dout(q.size());
   for (auto* data : {&q, &k, &v, &dout})
     for (auto& value : *data) value = float(rng.normal());
+  // Direct keeps the dropout bits in the saved weights' signs, Flash hashes them again.
+  for (const double dropout : {0.0, 0.2})
   for (const auto& mask_case : mask_cases(batch, t, t, rng)) {
     attention::Problem<float> problem{.batch = batch, .heads = heads, .head_dim = dh, .tq = t, .tk = t,
                                       .q = q.data(), .ldq = ld, .k = k.data(), .ldk = ld, .v = v.data(),
-                                      .ldv = ld, .mask = mask_case.mask()};
+                                      .ldv = ld, .mask = mask_case.mask(), .dropout = dropout, .dropout_seed = 77};
     std::vector<std::vector<float>> grads;
     for (auto algorithm : {AttentionAlgorithm::Direct, AttentionAlgorithm::Flash}) {
       std::vector<float> out(q.size()), saved(attention::saved_size(problem, algorithm));
@@ -358,7 +360,7 @@ TEST_CASE("attention kernels: Direct and Flash backward agree (float, default ti
       grads.push_back(dk);
       grads.push_back(dv);
     }
-    INFO("mask ", mask_case.name);
+    INFO("mask ", mask_case.name, ", dropout ", dropout);
     for (int g = 0; g < 3; ++g) {
       float scale = 0;
       for (float value : grads[std::size_t(g)]) scale = std::max(scale, std::abs(value));

@@ -29,7 +29,9 @@
 //
 // Dropout on the attention weights (nn.MultiheadAttention's `dropout`): weight (b, h, i, j)
 // is kept with probability 1 − p and scaled by 1/(1 − p). The keep/drop bit is a hash of
-// (seed, b, h, i, j), so the backward and the flash path regenerate it without storing it.
+// (seed, b, h, i, j), so the flash path regenerates it without storing it; Direct hashes once,
+// in the forward, and keeps the bits in the saved weights' signs (a dropped weight is saved
+// negated), so its backward reads them back for free.
 //
 // Items (b, h) are split between the threads of nn::set_num_threads; each part has its own
 // slice of the scratch buffer, so nothing is allocated here.
@@ -304,7 +306,7 @@ void forward(const Problem<S>& problem, AttentionAlgorithm algorithm, S* o, int 
           if (row_sum[r] != S(0)) detail::scale_row(p_block + Index(r) * tk, cols, S(1) / row_sum[r]);
         const S* weights = p_block;
         if (dropout.active) {
-          dropout.apply(p_block, tk, dropped, tk, rows, cols, item, i0, 0, tq, tk, keys.columns(0));
+          dropout.apply_and_mark(p_block, tk, dropped, tk, rows, cols, item, i0, 0, tq, tk, keys.columns(0));
           weights = dropped;
         }
         detail::product<S>(Trans::No, rows, dh, cols, S(1), weights, tk, keys.v, keys.ldv, S(0), out_block, ldo);
@@ -437,7 +439,7 @@ void backward(const Problem<S>& problem, AttentionAlgorithm algorithm, const S* 
       S* dropped = ds + detail::pad<S>(std::size_t(problem.entries()));
       const S* weights = p;
       if (dropout.active) {
-        dropout.apply(p, tk, dropped, tk, tq, all, item, 0, 0, tq, tk, keys.columns(0));
+        dropout.kept_weights(p, tk, dropped, tk, tq, all);
         weights = dropped;
       }
       detail::product<S>(Trans::Yes, all, dh, tq, S(1), weights, tk, d_out, lddo, S(0), d_v, ld_dv);  // dV = PᵀdO
@@ -453,12 +455,15 @@ void backward(const Problem<S>& problem, AttentionAlgorithm algorithm, const S* 
         }
         detail::product<S>(Trans::No, rows, cols, dh, S(1), d_out + Index(i0) * lddo, lddo, vt, ldt, S(0), ds_block,
                            tk);  // dP = dO Vᵀ
-        if (dropout.active) dropout.apply(ds_block, tk, ds_block, tk, rows, cols, item, i0, 0, tq, tk, keys.columns(0));
         for (int r = 0; r < rows; ++r) {
           S* row = ds_block + Index(r) * tk;
           const S* prob = p + Index(i0 + r) * tk;
           const S d = delta[i0 + r];
-          for (int j = 0; j < cols; ++j) row[j] = prob[j] * (row[j] - d);
+          if (dropout.active) {
+            dropout.dropped_gradient(prob, row, cols, d);
+          } else {
+            for (int j = 0; j < cols; ++j) row[j] = prob[j] * (row[j] - d);
+          }
         }
         detail::product<S>(Trans::No, rows, dh, cols, scale, ds_block, tk, keys.k, keys.ldk, S(0),
                            d_q + Index(i0) * lddq, lddq);  // dQ = scale·dS K

@@ -391,10 +391,46 @@ struct DropoutBits {
   template <class S>
   void apply(const S* in, int ldi, S* out, int ldo, int rows, int cols, int item, int i0, int j0, int tq, int tk,
              const S* columns = nullptr) const noexcept {
+    apply_tile<false>(const_cast<S*>(in), ldi, out, ldo, rows, cols, item, i0, j0, tq, tk, columns);
+  }
+  // apply, and also marks each dropped weight of `in` (all ≥ 0: softmax weights) by flipping its
+  // sign, so a backward reads the bits back from the saved weights (kept_weights, dropped_gradient)
+  // instead of hashing them again. out must not be in.
+  template <class S>
+  void apply_and_mark(S* in, int ldi, S* out, int ldo, int rows, int cols, int item, int i0, int j0, int tq, int tk,
+                      const S* columns = nullptr) const noexcept {
+    apply_tile<true>(in, ldi, out, ldo, rows, cols, item, i0, j0, tq, tk, columns);
+  }
+
+  // From weights marked by apply_and_mark: out[r, c] = the dropped-out weight (0 or w·scale).
+  template <class S>
+  void kept_weights(const S* marked, int ldm, S* out, int ldo, int rows, int cols) const noexcept {
+    const S kept = S(scale);
+    for (int r = 0; r < rows; ++r) {
+      const S* w = marked + Index(r) * ldm;
+      S* dst = out + Index(r) * ldo;
+      for (int c = 0; c < cols; ++c) dst[c] = std::signbit(w[c]) ? S(0) : w[c] * kept;
+    }
+  }
+  // The softmax backward through dropout, from marked weights: given dP of the dropped-out
+  // weights in row, row[c] = |w[c]| · (dP[c]·(kept ? scale : 0) − delta).
+  template <class S>
+  void dropped_gradient(const S* marked, S* row, int cols, S delta) const noexcept {
+    const S kept = S(scale);
+    for (int c = 0; c < cols; ++c) {
+      const S w = marked[c];
+      row[c] = std::abs(w) * ((std::signbit(w) ? S(0) : row[c] * kept) - delta);
+    }
+  }
+
+ private:
+  template <bool Mark, class S>
+  void apply_tile(S* in, int ldi, S* out, int ldo, int rows, int cols, int item, int i0, int j0, int tq, int tk,
+                  const S* columns) const noexcept {
     const S kept = S(scale);
     for (int r = 0; r < rows; ++r) {
       const std::uint64_t row = (std::uint64_t(item) * std::uint64_t(tq) + std::uint64_t(i0 + r)) * std::uint64_t(tk);
-      const S* src = in + Index(r) * ldi;
+      S* src = in + Index(r) * ldi;
       S* dst = out + Index(r) * ldo;
       int c = 0;
 #if defined(__AVX512F__)
@@ -416,15 +452,24 @@ struct DropoutBits {
             x = _mm512_mullo_epi32(_mm512_xor_si512(x, _mm512_srli_epi32(x, 15)), m2);
             x = _mm512_xor_si512(x, _mm512_srli_epi32(x, 16));
             const __mmask16 keep_mask = _mm512_cmpge_epu32_mask(x, limit);
-            _mm512_mask_storeu_ps(dst + c, valid,
-                                  _mm512_maskz_mul_ps(keep_mask, _mm512_maskz_loadu_ps(valid, src + c), kept16));
+            const __m512 weights = _mm512_maskz_loadu_ps(valid, src + c);
+            _mm512_mask_storeu_ps(dst + c, valid, _mm512_maskz_mul_ps(keep_mask, weights, kept16));
+            if constexpr (Mark) {
+              const __m512i sign = _mm512_set1_epi32(std::int32_t(0x80000000U));
+              _mm512_mask_storeu_ps(src + c, __mmask16(valid & ~keep_mask),
+                                    _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(weights), sign)));
+            }
           }
         }
       }
 #endif
       for (; c < cols; ++c) {
         const std::uint64_t key_position = columns != nullptr ? std::uint64_t(columns[c]) : std::uint64_t(j0 + c);
-        dst[c] = keep(row + key_position) ? src[c] * kept : S(0);
+        const bool keeps = keep(row + key_position);
+        dst[c] = keeps ? src[c] * kept : S(0);
+        if constexpr (Mark) {
+          if (!keeps) src[c] = -src[c];
+        }
       }
     }
   }
