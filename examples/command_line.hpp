@@ -15,6 +15,8 @@
 #include <utility>
 #include <vector>
 
+#include "run_files.hpp"
+
 namespace examples {
 
 struct CommandLine {
@@ -126,12 +128,9 @@ struct CommandLine {
   }
 
   void save(const std::filesystem::path& path) const {
-    const auto temporary = path.string() + ".tmp";
-    {
-      std::ofstream out(temporary);
-      for (const auto& [name, value] : values) out << name << ' ' << value << '\n';
-    }
-    std::filesystem::rename(temporary, path);
+    std::string text;
+    for (const auto& [name, value] : values) text += name + ' ' + value + '\n';
+    write_file_atomically(path, text);
   }
 };
 

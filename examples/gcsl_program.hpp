@@ -3,13 +3,9 @@
 // in their own file (gcsl_<env>.cpp), so the 30 policy types per environment build in parallel.
 #pragma once
 
-#include <sys/resource.h>
-
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
-#include <set>
 #include <string>
 #include <vector>
 
@@ -61,26 +57,19 @@ inline CommandLine command_line() {
 
 inline void write_summary(const std::filesystem::path& path, const gcrl::algo::TrainingSummary& summary,
                    const CommandLine& options, bool resumed) {
-  rusage usage{};
-  getrusage(RUSAGE_SELF, &usage);
-  const auto temporary = path.string() + ".tmp";
-  {
-    std::ofstream out(temporary);
-    char buffer[1024];
-    std::snprintf(buffer, sizeof buffer,
-                  "{\n  \"env\": \"%s\",\n  \"policy\": \"%s\",\n  \"seed\": %s,\n  \"steps\": %lld,\n"
-                  "  \"gradient_steps\": %lld,\n  \"final_success_ratio\": %.6f,\n  \"final_distance\": %.6f,\n"
-                  "  \"wall_seconds\": %.3f,\n  \"train_steps_per_second\": %.1f,\n  \"env_steps_per_second\": %.1f,\n"
-                  "  \"threads\": %s,\n  \"collection\": \"%s\",\n  \"resumed\": %s,\n  \"peak_rss_mb\": %.1f\n}\n",
-                  summary.env.c_str(), options.values.at("policy").c_str(), options.values.at("seed").c_str(),
-                  static_cast<long long>(summary.steps), static_cast<long long>(summary.gradient_steps),
-                  summary.final_evaluation.success_ratio, summary.final_evaluation.final_distance,
-                  summary.wall_seconds, summary.train_steps_per_second, summary.env_steps_per_second,
-                  options.values.at("threads").c_str(), options.values.at("collection").c_str(),
-                  resumed ? "true" : "false", double(usage.ru_maxrss) / 1024.0);
-    out << buffer;
-  }
-  std::filesystem::rename(temporary, path);
+  char buffer[1024];
+  std::snprintf(buffer, sizeof buffer,
+                "{\n  \"env\": \"%s\",\n  \"policy\": \"%s\",\n  \"seed\": %s,\n  \"steps\": %lld,\n"
+                "  \"gradient_steps\": %lld,\n  \"final_success_ratio\": %.6f,\n  \"final_distance\": %.6f,\n"
+                "  \"wall_seconds\": %.3f,\n  \"train_steps_per_second\": %.1f,\n  \"env_steps_per_second\": %.1f,\n"
+                "  \"threads\": %s,\n  \"collection\": \"%s\",\n  \"resumed\": %s,\n  \"peak_rss_mb\": %.1f\n}\n",
+                summary.env.c_str(), options.values.at("policy").c_str(), options.values.at("seed").c_str(),
+                static_cast<long long>(summary.steps), static_cast<long long>(summary.gradient_steps),
+                summary.final_evaluation.success_ratio, summary.final_evaluation.final_distance,
+                summary.wall_seconds, summary.train_steps_per_second, summary.env_steps_per_second,
+                options.values.at("threads").c_str(), options.values.at("collection").c_str(),
+                resumed ? "true" : "false", examples::peak_rss_mb());
+  examples::write_file_atomically(path, buffer);
 }
 
 template <class Env, class Policy>

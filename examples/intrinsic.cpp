@@ -21,7 +21,6 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
 #include <string>
 
 #include "command_line.hpp"
@@ -84,32 +83,27 @@ struct ModelReport {
 
 void write_summary(const std::filesystem::path& path, const CommandLine& options, const gcrl::algo::ppo::Result& result,
                    const ModelReport& models) {
-  const auto temporary = path.string() + ".tmp";
-  {
-    std::ofstream out(temporary);
-    char buffer[1536];
-    std::snprintf(buffer, sizeof buffer,
-                  "{\n  \"env\": \"%s\",\n  \"method\": \"%s\",\n  \"policy\": \"%s\",\n  \"seed\": %s,\n"
-                  "  \"steps\": %lld,\n  \"updates\": %lld,\n  \"episodes\": %lld,\n"
-                  "  \"final_success_ratio\": %.6f,\n  \"wall_seconds\": %.3f,\n  \"env_steps_per_second\": %.1f,\n"
-                  "  \"encoder_accuracy\": %.6f,\n  \"dynamics_next_cell_accuracy\": %.6f,\n"
-                  "  \"dynamics_path_accuracy\": %.6f,\n  \"pretrain_seconds\": %.3f,\n"
-                  "  \"dynamics_data\": %s,\n  \"behaviour_epsilon\": %s,\n  \"value_clip\": \"%s\",\n"
-                  "  \"reward_scale\": %s,\n  \"behaviour\": \"%s\",\n  \"behaviour_agent_success\": %.6f,\n"
-                  "  \"dynamics_step_rms\": %.6g,\n  \"no_motion_rms\": %.6g\n}\n",
-                  options.values.at("env").c_str(), options.values.at("method").c_str(),
-                  options.values.at("method").c_str(), options.values.at("seed").c_str(),
-                  static_cast<long long>(result.steps), static_cast<long long>(result.updates),
-                  static_cast<long long>(result.episodes), result.final_success_ratio, result.wall_seconds,
-                  result.wall_seconds > 0 ? double(result.steps) / result.wall_seconds : 0.0, models.encoder_accuracy,
-                  models.dynamics_accuracy, models.dynamics_path_accuracy, models.pretrain_seconds,
-                  options.values.at("dynamics-data").c_str(), options.values.at("behaviour-epsilon").c_str(),
-                  options.values.at("value-clip").c_str(), options.values.at("reward-scale").c_str(),
-                  options.values.at("behaviour").c_str(), models.agent_success, models.dynamics_step_rms,
-                  models.no_motion_rms);
-    out << buffer;
-  }
-  std::filesystem::rename(temporary, path);
+  char buffer[1536];
+  std::snprintf(buffer, sizeof buffer,
+                "{\n  \"env\": \"%s\",\n  \"method\": \"%s\",\n  \"policy\": \"%s\",\n  \"seed\": %s,\n"
+                "  \"steps\": %lld,\n  \"updates\": %lld,\n  \"episodes\": %lld,\n"
+                "  \"final_success_ratio\": %.6f,\n  \"wall_seconds\": %.3f,\n  \"env_steps_per_second\": %.1f,\n"
+                "  \"encoder_accuracy\": %.6f,\n  \"dynamics_next_cell_accuracy\": %.6f,\n"
+                "  \"dynamics_path_accuracy\": %.6f,\n  \"pretrain_seconds\": %.3f,\n"
+                "  \"dynamics_data\": %s,\n  \"behaviour_epsilon\": %s,\n  \"value_clip\": \"%s\",\n"
+                "  \"reward_scale\": %s,\n  \"behaviour\": \"%s\",\n  \"behaviour_agent_success\": %.6f,\n"
+                "  \"dynamics_step_rms\": %.6g,\n  \"no_motion_rms\": %.6g\n}\n",
+                options.values.at("env").c_str(), options.values.at("method").c_str(),
+                options.values.at("method").c_str(), options.values.at("seed").c_str(),
+                static_cast<long long>(result.steps), static_cast<long long>(result.updates),
+                static_cast<long long>(result.episodes), result.final_success_ratio, result.wall_seconds,
+                result.wall_seconds > 0 ? double(result.steps) / result.wall_seconds : 0.0, models.encoder_accuracy,
+                models.dynamics_accuracy, models.dynamics_path_accuracy, models.pretrain_seconds,
+                options.values.at("dynamics-data").c_str(), options.values.at("behaviour-epsilon").c_str(),
+                options.values.at("value-clip").c_str(), options.values.at("reward-scale").c_str(),
+                options.values.at("behaviour").c_str(), models.agent_success, models.dynamics_step_rms,
+                models.no_motion_rms);
+  examples::write_file_atomically(path, buffer);
 }
 
 // What both environments' runs read from the command line.

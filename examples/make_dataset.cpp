@@ -26,11 +26,10 @@
 //    and OUT/ENV_reference-gcrl.json: the reference returns, the medium choice and a summary
 //    of each dataset (rows, episodes, mean return, normalised score on gcrl's references).
 // Each dataset is written whole or not at all; a resumed run skips the files already written.
-#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
+#include <sstream>
 #include <limits>
 #include <string>
 #include <vector>
@@ -72,24 +71,20 @@ gcrl::Rng phase_rng(std::uint64_t seed, std::uint64_t phase) { return gcrl::Rng(
 class PhaseProgress {
  public:
   PhaseProgress(bool quiet, std::string label, std::int64_t total)
-      : quiet_(quiet), label_(std::move(label)), total_(total), interactive_(isatty(fileno(stderr)) != 0) {}
+      : quiet_(quiet), label_(std::move(label)), total_(total) {}
   void update(std::int64_t done) {
-    if (quiet_) return;
-    const auto now = std::chrono::steady_clock::now();
-    if (done < total_ && std::chrono::duration<double>(now - last_).count() < (interactive_ ? 0.25 : 10.0)) return;
-    last_ = now;
-    std::fprintf(stderr, "%smake_dataset: %s %5.1f%% (%lld/%lld)%s", interactive_ ? "\r" : "", label_.c_str(),
-                 total_ > 0 ? 100.0 * double(done) / double(total_) : 100.0, static_cast<long long>(done),
-                 static_cast<long long>(total_), !interactive_ ? "\n" : done < total_ ? "\x1b[K" : "\x1b[K\n");
-    std::fflush(stderr);
+    if (quiet_ || !line_.due(done >= total_)) return;
+    line_.draw("make_dataset: %s %5.1f%% (%lld/%lld)", label_.c_str(),
+               total_ > 0 ? 100.0 * double(done) / double(total_) : 100.0, static_cast<long long>(done),
+               static_cast<long long>(total_));
+    if (done >= total_) line_.finish();
   }
 
  private:
   bool quiet_;
   std::string label_;
   std::int64_t total_;
-  bool interactive_;
-  std::chrono::steady_clock::time_point last_{};
+  gcrl::algo::StatusLine line_;
 };
 
 // `rows` transitions of the agent's sampled policy, whole episodes back to back, the last one cut.
@@ -330,9 +325,8 @@ int run(const CommandLine& cli) {
 
   // 5. The reference scores and the summary.
   const auto json_path = out / (settings.env + "_reference-gcrl.json");
-  const auto temporary = json_path.string() + ".tmp";
   {
-    std::ofstream json(temporary);
+    std::ostringstream json;
     json << "{\n  \"env\": \"" << settings.env << "\",\n  \"seed\": " << settings.seed
          << ",\n  \"train_steps\": " << outcome.result.steps << ",\n  \"reference_episodes\": " << reference_episodes
          << ",\n  \"random_return\": " << json_number(random.mean_return)
@@ -358,8 +352,8 @@ int run(const CommandLine& cli) {
            << "}";
     }
     json << "\n  }\n}\n";
+    examples::write_file_atomically(json_path, json.str());
   }
-  std::filesystem::rename(temporary, json_path);
   std::printf("random %.1f, expert %.1f, medium (step %lld) %.1f; datasets in %s\n", random.mean_return,
               expert_result.mean_return, static_cast<long long>(medium->step), medium_result.mean_return, out.c_str());
   return 0;

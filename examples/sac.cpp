@@ -12,7 +12,6 @@
 // D4RL's own MuJoCo 2.0 environments: on these ports it is indicative, not comparable.
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <string>
 
 #include "sac_program.hpp"
@@ -44,31 +43,26 @@ void write_summary(const std::filesystem::path& path, const CommandLine& cli, co
   for (const auto& e : evaluations)
     if (e.mean_return > best.mean_return) best = e;
   const auto& final_evaluation = outcome.final_evaluation;
-  const auto temporary = path.string() + ".tmp";
-  {
-    std::ofstream out(temporary);
-    char buffer[2048];
-    std::snprintf(buffer, sizeof buffer,
-                  "{\n  \"env\": \"%s\",\n  \"seed\": %llu,\n  \"steps\": %lld,\n  \"episodes\": %lld,\n"
-                  "  \"gradient_steps\": %lld,\n  \"final_eval_return\": %.6f,\n  \"final_eval_return_std\": %.6f,\n"
-                  "  \"final_eval_length\": %.2f,\n  \"final_d4rl_score\": %.4f,\n  \"best_eval_return\": %.6f,\n"
-                  "  \"best_eval_step\": %lld,\n  \"warmup\": %lld,\n  \"eval_every\": %lld,\n  \"eval_episodes\": %d,\n"
-                  "  \"hidden\": %d,\n  \"batch_size\": %d,\n  \"threads\": %s,\n"
-                  "  \"wall_seconds\": %.3f,\n  \"updates_per_second\": %.1f,\n  \"env_steps_per_second\": %.1f,\n"
-                  "  \"resumed\": %s,\n  \"peak_rss_mb\": %.1f\n}\n",
-                  settings.env.c_str(), static_cast<unsigned long long>(settings.seed),
-                  static_cast<long long>(outcome.result.steps), static_cast<long long>(outcome.result.episodes),
-                  static_cast<long long>(outcome.result.gradient_steps), final_evaluation.mean_return,
-                  final_evaluation.std_return, final_evaluation.mean_length,
-                  gcrl::data::normalized_score(final_evaluation.mean_return, settings.reference), best.mean_return,
-                  static_cast<long long>(best.step), static_cast<long long>(settings.config.warmup_steps),
-                  static_cast<long long>(settings.config.eval_every), settings.config.eval_episodes, hidden,
-                  settings.config.batch_size, cli.text("threads").c_str(), outcome.result.wall_seconds,
-                  outcome.result.updates_per_second, outcome.env_steps_per_second,
-                  settings.resuming ? "true" : "false", sac_program::peak_rss_mb());
-    out << buffer;
-  }
-  std::filesystem::rename(temporary, path);
+  char buffer[2048];
+  std::snprintf(buffer, sizeof buffer,
+                "{\n  \"env\": \"%s\",\n  \"seed\": %llu,\n  \"steps\": %lld,\n  \"episodes\": %lld,\n"
+                "  \"gradient_steps\": %lld,\n  \"final_eval_return\": %.6f,\n  \"final_eval_return_std\": %.6f,\n"
+                "  \"final_eval_length\": %.2f,\n  \"final_d4rl_score\": %.4f,\n  \"best_eval_return\": %.6f,\n"
+                "  \"best_eval_step\": %lld,\n  \"warmup\": %lld,\n  \"eval_every\": %lld,\n  \"eval_episodes\": %d,\n"
+                "  \"hidden\": %d,\n  \"batch_size\": %d,\n  \"threads\": %s,\n"
+                "  \"wall_seconds\": %.3f,\n  \"updates_per_second\": %.1f,\n  \"env_steps_per_second\": %.1f,\n"
+                "  \"resumed\": %s,\n  \"peak_rss_mb\": %.1f\n}\n",
+                settings.env.c_str(), static_cast<unsigned long long>(settings.seed),
+                static_cast<long long>(outcome.result.steps), static_cast<long long>(outcome.result.episodes),
+                static_cast<long long>(outcome.result.gradient_steps), final_evaluation.mean_return,
+                final_evaluation.std_return, final_evaluation.mean_length,
+                gcrl::data::normalized_score(final_evaluation.mean_return, settings.reference), best.mean_return,
+                static_cast<long long>(best.step), static_cast<long long>(settings.config.warmup_steps),
+                static_cast<long long>(settings.config.eval_every), settings.config.eval_episodes, hidden,
+                settings.config.batch_size, cli.text("threads").c_str(), outcome.result.wall_seconds,
+                outcome.result.updates_per_second, outcome.env_steps_per_second,
+                settings.resuming ? "true" : "false", examples::peak_rss_mb());
+  examples::write_file_atomically(path, buffer);
 }
 
 template <class Env>

@@ -21,16 +21,12 @@
 // between the two writes leaves the previous pair intact.
 #pragma once
 
-#include <sys/resource.h>
-#include <unistd.h>
-
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
-#include <fstream>
 #include <optional>
 #include <string>
 #include <utility>
@@ -38,6 +34,7 @@
 
 #include "command_line.hpp"
 #include "gcrl/algo/csv_file.hpp"
+#include "gcrl/algo/status_line.hpp"
 #include "gcrl/data/normalized_score.hpp"
 #include "gcrl/env/half_cheetah.hpp"
 #include "gcrl/env/hopper.hpp"
@@ -216,12 +213,6 @@ void load_actor_weights(const std::filesystem::path& path, Agent& agent) {
   gcrl::nn::commit_parameters(agent.actor_parameters(), staged);
 }
 
-inline double peak_rss_mb() {
-  rusage usage{};
-  getrusage(RUSAGE_SELF, &usage);
-  return double(usage.ru_maxrss) / 1024.0;
-}
-
 // ---- the training run --------------------------------------------------------------------
 
 struct Settings {
@@ -307,8 +298,7 @@ class Recorder {
       "actor_loss,alpha,wall_seconds";
 
   Recorder(const Settings& settings, ResumableEpisode<Env>& env, const Agent& agent, std::int64_t resume_step)
-      : settings_(settings), env_(env), agent_(agent), curve_(settings.out / "curve.csv", header, resume_step),
-        interactive_(isatty(fileno(stderr)) != 0) {
+      : settings_(settings), env_(env), agent_(agent), curve_(settings.out / "curve.csv", header, resume_step) {
     if (resume_step >= 0) read_state(resume_step);
     if (!settings.snapshot_dir.empty()) std::filesystem::create_directories(settings.snapshot_dir);
   }
@@ -327,30 +317,15 @@ class Recorder {
   }
 
   void on_progress(const gcrl::algo::ProgressEvent& event) {
-    if (settings_.quiet) return;
-    const auto now = std::chrono::steady_clock::now();
-    const double interval = interactive_ ? 0.25 : 10.0;
-    if (drawn_ && std::chrono::duration<double>(now - last_draw_).count() < interval && event.step < event.total_steps)
-      return;
-    last_draw_ = now;
-    drawn_ = true;
-    const double fraction = event.total_steps > 0 ? double(event.step) / double(event.total_steps) : 1.0;
-    const double rate =
-        event.session_seconds > 0 ? double(event.step - event.session_start_step) / event.session_seconds : 0.0;
-    const auto eta = static_cast<long long>(rate > 0 ? double(event.total_steps - event.step) / rate : 0.0);
-    char bar[29];
-    for (int i = 0; i < 28; ++i) bar[i] = i < int(fraction * 28) ? '#' : '.';
-    bar[28] = '\0';
+    if (settings_.quiet || !line_.due(event.step >= event.total_steps)) return;
+    const auto text = gcrl::algo::progress_text(event);
     char evaluation[64] = "-";
     if (!evaluations_.empty())
       std::snprintf(evaluation, sizeof evaluation, "%.1f (D4RL score %.1f)", evaluations_.back().mean_return,
                     gcrl::data::normalized_score(evaluations_.back().mean_return, settings_.reference));
-    std::fprintf(stderr, "%s[%s] %5.1f%% %9lld/%lld steps %6.0f steps/s ETA %lldh%02lldm  eval %s  critic loss %.3f%s",
-                 interactive_ ? "\r" : "", bar, 100 * fraction, static_cast<long long>(event.step),
-                 static_cast<long long>(event.total_steps), rate, eta / 3600, (eta / 60) % 60, evaluation, event.loss,
-                 interactive_ ? "\x1b[K" : "\n");
-    mid_line_ = interactive_;
-    std::fflush(stderr);
+    line_.draw("[%s] %5.1f%% %9lld/%lld steps %6.0f steps/s ETA %s  eval %s  critic loss %.3f", text.bar,
+               text.percent, static_cast<long long>(event.step), static_cast<long long>(event.total_steps),
+               text.steps_per_second, text.time_left, evaluation, event.loss);
   }
 
   template <class Run>
@@ -374,10 +349,7 @@ class Recorder {
     if (event.step % settings_.save_every == 0 || event.step >= settings_.config.total_steps) save(event.step, run);
   }
 
-  void finish() {
-    if (mid_line_) std::fputc('\n', stderr);
-    mid_line_ = false;
-  }
+  void finish() { line_.finish(); }
 
  private:
   template <class Run>
@@ -425,9 +397,7 @@ class Recorder {
   EpisodeEnds ends_;
   double returns_since_evaluation_ = 0.0;
   std::int64_t episodes_since_evaluation_ = 0;
-  bool interactive_;
-  bool drawn_ = false, mid_line_ = false;
-  std::chrono::steady_clock::time_point last_draw_{};
+  gcrl::algo::StatusLine line_;
 };
 
 struct TrainingOutcome {
@@ -452,7 +422,7 @@ TrainingOutcome train(const Settings& settings, ResumableEpisode<Env>& env, Agen
     outcome.result.steps = run.step;
     outcome.result.episodes = run.episodes;
     outcome.result.gradient_steps = run.gradient_steps;
-    outcome.result.wall_seconds = run.wall_seconds_before;
+    outcome.result.wall_seconds = run.clock.seconds_before;
   } else {
     outcome.result = sac::train(env, agent, settings.config, rng, recorder,
                                 settings.resuming ? checkpoint_path(settings.out) : std::filesystem::path{});

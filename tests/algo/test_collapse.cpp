@@ -82,6 +82,16 @@ EvaluationResult evaluate_with(Policy policy) {
   return evaluate(env, policy, episodes, horizon, rng);
 }
 
+std::string contents(std::FILE* file) {
+  std::rewind(file);
+  std::string text;
+  char buffer[512];
+  std::size_t n = 0;
+  while ((n = std::fread(buffer, 1, sizeof buffer, file)) > 0) text.append(buffer, n);
+  std::fclose(file);
+  return text;
+}
+
 std::string progress_output(const EvaluationEvent& event) {
   std::FILE* file = std::tmpfile();
   REQUIRE(file != nullptr);
@@ -90,13 +100,7 @@ std::string progress_output(const EvaluationEvent& event) {
     const int state = 0;
     bar.on_evaluation(event, state);
   }
-  std::rewind(file);
-  std::string text;
-  char buffer[512];
-  std::size_t n = 0;
-  while ((n = std::fread(buffer, 1, sizeof buffer, file)) > 0) text.append(buffer, n);
-  std::fclose(file);
-  return text;
+  return contents(file);
 }
 
 }  // namespace
@@ -171,6 +175,31 @@ TEST_CASE("ProgressBar warns on a collapsed evaluation and stays quiet on a heal
   event.result = evaluate_with(constant_policy(2, 10.0f));
   event.num_actions = 0;  // unknown: no judgement
   CHECK(progress_output(event).empty());
+}
+
+TEST_CASE("StatusLine off a terminal: a line per draw, at most one per interval but the final, warnings between") {
+  std::FILE* file = std::tmpfile();
+  REQUIRE(file != nullptr);
+  StatusLine line(file);
+  CHECK(line.due(false));  // the first draw is always due
+  line.draw("step %d", 1);
+  CHECK_FALSE(line.due(false));  // a log file gets a line every ~10 s, not every call
+  CHECK(line.due(true));         // the final draw is never skipped
+  line.draw("step %d", 2);
+  line.print_line("warning: %s", "collapse");
+  line.finish();
+  CHECK(contents(file) == "step 1\nstep 2\nwarning: collapse\n");
+
+  ProgressEvent event;
+  event.step = 250;
+  event.total_steps = 1000;
+  event.session_start_step = 50;
+  event.session_seconds = 2.0;  // 100 steps/s this session: 750 steps left take 7.5 s
+  const ProgressText text = progress_text(event);
+  CHECK(std::string(text.bar) == std::string(7, '#') + std::string(21, '.'));
+  CHECK(text.percent == doctest::Approx(25.0));
+  CHECK(text.steps_per_second == doctest::Approx(100.0));
+  CHECK(std::string(text.time_left) == " 0m08s");
 }
 
 namespace {

@@ -15,6 +15,7 @@
 #include "gcrl/algo/evaluate.hpp"
 #include "gcrl/algo/gcsl_policy.hpp"
 #include "gcrl/algo/hindsight.hpp"
+#include "gcrl/algo/run_state.hpp"
 #include "gcrl/algo/training_events.hpp"
 #include "gcrl/algo/trajectory_buffer.hpp"
 #include "gcrl/core/error.hpp"
@@ -79,7 +80,7 @@ class Run {
   std::int64_t episodes = 0;
   std::int64_t gradient_steps = 0;
   std::int64_t next_evaluation = 0;
-  double wall_seconds_before = 0.0;  // of earlier sessions of a resumed run
+  RunClock clock;
   double loss_sum = 0.0;             // since the previous evaluation
   std::int64_t loss_count = 0;
 
@@ -106,12 +107,10 @@ class Run {
       writer.add("policy_rng", {std::int64_t(words.size())}, words);
     }
     buffer_.write(writer, "buffer.");
-    const auto& a = rng_.state();
-    const auto& b = evaluation_rng_.state();
-    writer.add("rng", {2, 4}, std::vector<std::uint64_t>{a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]});
+    write_rngs(writer, rng_, evaluation_rng_);
     writer.add("counters", {6}, std::vector<std::int64_t>{step, episodes, gradient_steps, next_evaluation,
                                                           optimizer_.steps(), loss_count});
-    writer.add("reals", {2}, std::vector<double>{wall_seconds_before + session_seconds(), loss_sum});
+    writer.add("reals", {2}, std::vector<double>{clock.wall_seconds(), loss_sum});
     writer.add("config", {4}, std::vector<std::int64_t>{config_.horizon, config_.buffer_capacity, config_.batch_size,
                                                         Policy::num_actions});
     writer.save(path);
@@ -153,10 +152,10 @@ class Run {
     file.read("optimizer.second_moment", {n}, std::span<S>(second));
     TrajectoryBuffer<Env::obs_dim> buffer(config_.buffer_capacity, config_.horizon);
     buffer.read(file, "buffer.");
-    const auto rng_words = file.read_vector<std::uint64_t>("rng");
+    const auto rngs = read_rngs(file);
     const auto counters = file.read_vector<std::int64_t>("counters");
     const auto reals = file.read_vector<double>("reals");
-    if (rng_words.size() != 8 || counters.size() != 6 || reals.size() != 2)
+    if (counters.size() != 6 || reals.size() != 2)
       throw Error(path.string() + ": malformed run state");
     file.require_all_consumed();
 
@@ -173,21 +172,17 @@ class Run {
     optimizer_.second_moment() = std::move(second);
     optimizer_.set_steps(counters[4]);
     buffer_ = std::move(buffer);
-    rng_.set_state({rng_words[0], rng_words[1], rng_words[2], rng_words[3]});
-    evaluation_rng_.set_state({rng_words[4], rng_words[5], rng_words[6], rng_words[7]});
+    rng_.set_state(rngs[0]);
+    evaluation_rng_.set_state(rngs[1]);
     step = counters[0];
     episodes = counters[1];
     gradient_steps = counters[2];
     next_evaluation = counters[3];
     loss_count = counters[5];
-    wall_seconds_before = reals[0];
+    clock.seconds_before = reals[0];
     loss_sum = reals[1];
   }
 
-  double session_seconds() const {
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - session_start_).count();
-  }
-  double wall_seconds() const { return wall_seconds_before + session_seconds(); }
 
  private:
   // A policy with an acting copy (TGT) and with dropout streams has both in its checkpoints.
@@ -209,7 +204,6 @@ class Run {
   Rng evaluation_rng_;
   TrajectoryBuffer<Env::obs_dim> buffer_;
   nn::Adam<S> optimizer_;
-  std::chrono::steady_clock::time_point session_start_ = std::chrono::steady_clock::now();
 };
 
 // Trains `policy` on `env` from scratch, or continues the run saved at `resume_from`.
@@ -235,7 +229,7 @@ TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, 
   auto evaluate_now = [&] {
     const auto result = evaluate(env, policy, config.eval_episodes, config.horizon, run.evaluation_rng());
     EvaluationEvent event{run.step, run.gradient_steps, result,
-                          run.loss_count ? run.loss_sum / double(run.loss_count) : 0.0, run.wall_seconds(), Env::num_actions};
+                          run.loss_count ? run.loss_sum / double(run.loss_count) : 0.0, run.clock.wall_seconds(), Env::num_actions};
     run.loss_sum = 0.0;
     run.loss_count = 0;
     run.next_evaluation = run.step + config.eval_every;
@@ -290,7 +284,7 @@ TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, 
     }
 
     notify_progress(observer, ProgressEvent{run.step, config.total_steps, run.episodes, run.gradient_steps,
-                                            episode_loss, run.wall_seconds(), run.session_seconds(),
+                                            episode_loss, run.clock.wall_seconds(), run.clock.session_seconds(),
                                             session_start_step, last_success});
     if (run.step >= run.next_evaluation || run.step >= config.total_steps) latest = evaluate_now();
   }
@@ -301,9 +295,9 @@ TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, 
   summary.steps = run.step;
   summary.gradient_steps = run.gradient_steps;
   summary.final_evaluation = latest;
-  summary.wall_seconds = run.wall_seconds();
+  summary.wall_seconds = run.clock.wall_seconds();
   summary.train_steps_per_second = training_seconds > 0 ? double(session_gradient_steps) / training_seconds : 0.0;
-  const double session = run.session_seconds();
+  const double session = run.clock.session_seconds();
   summary.env_steps_per_second = session > 0 ? double(run.step - session_start_step) / session : 0.0;
   notify_finish(observer, summary);
   return summary;

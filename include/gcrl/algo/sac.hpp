@@ -46,6 +46,7 @@
 #include <vector>
 
 #include "gcrl/algo/replay_buffer.hpp"
+#include "gcrl/algo/run_state.hpp"
 #include "gcrl/algo/sac_agent_concept.hpp"
 #include "gcrl/algo/training_events.hpp"
 #include "gcrl/core/error.hpp"
@@ -226,7 +227,7 @@ class Run {
   std::int64_t episodes = 0;
   std::int64_t gradient_steps = 0;
   std::int64_t next_evaluation = 0;
-  double wall_seconds_before = 0.0;  // of earlier sessions of a resumed run
+  RunClock clock;
 
   Agent& agent() { return agent_; }
   Rng& rng() { return rng_; }
@@ -241,11 +242,9 @@ class Run {
     writer.add_metadata("replay_buffer", config_.checkpoint_replay_buffer ? "included" : "omitted");
     agent_.write(writer);
     if (config_.checkpoint_replay_buffer) buffer_.write(writer, "buffer.");
-    const auto& a = rng_.state();
-    const auto& b = evaluation_rng_.state();
-    writer.add("rng", {2, 4}, std::vector<std::uint64_t>{a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]});
+    write_rngs(writer, rng_, evaluation_rng_);
     writer.add("counters", {4}, std::vector<std::int64_t>{step, episodes, gradient_steps, next_evaluation});
-    writer.add("wall_seconds", {1}, std::vector<double>{wall_seconds()});
+    writer.add("wall_seconds", {1}, std::vector<double>{clock.wall_seconds()});
     writer.save(path);
   }
 
@@ -264,11 +263,11 @@ class Run {
       buffer.emplace(config_.buffer_capacity);
       buffer->read(file, "buffer.");
     }
-    const auto rng_words = file.read_vector<std::uint64_t>("rng");
+    const auto rngs = read_rngs(file);
     const auto counters = file.read_vector<std::int64_t>("counters");
     const auto reals = file.read_vector<double>("wall_seconds");
-    if (rng_words.size() != 8 || counters.size() != 4 || reals.size() != 1)
-      throw Error(path.string() + ": malformed SAC run state (rng, counters or wall_seconds)");
+    if (counters.size() != 4 || reals.size() != 1)
+      throw Error(path.string() + ": malformed SAC run state (counters or wall_seconds)");
     file.require_all_consumed();
 
     agent_.commit(std::move(staged));
@@ -277,19 +276,14 @@ class Run {
     } else {
       buffer_.clear();
     }
-    rng_.set_state({rng_words[0], rng_words[1], rng_words[2], rng_words[3]});
-    evaluation_rng_.set_state({rng_words[4], rng_words[5], rng_words[6], rng_words[7]});
+    rng_.set_state(rngs[0]);
+    evaluation_rng_.set_state(rngs[1]);
     step = counters[0];
     episodes = counters[1];
     gradient_steps = counters[2];
     next_evaluation = counters[3];
-    wall_seconds_before = reals[0];
+    clock.seconds_before = reals[0];
   }
-
-  double session_seconds() const {
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - session_start_).count();
-  }
-  double wall_seconds() const { return wall_seconds_before + session_seconds(); }
 
  private:
   Agent& agent_;
@@ -297,7 +291,6 @@ class Run {
   Rng& rng_;
   Rng evaluation_rng_;
   Buffer buffer_;
-  std::chrono::steady_clock::time_point session_start_ = std::chrono::steady_clock::now();
 };
 
 // Trains `agent` on `env` from scratch, or continues the run saved at `resume_from`. The
@@ -328,7 +321,7 @@ Result train(Env& env, Agent& agent, const SacConfig& config, Rng& rng, Observer
                                  run.evaluation_rng());
     run.next_evaluation = run.step + config.eval_every;
     latest = result;
-    notify_evaluation(observer, EvaluationEvent{run.step, run.gradient_steps, result, last_update, run.wall_seconds()},
+    notify_evaluation(observer, EvaluationEvent{run.step, run.gradient_steps, result, last_update, run.clock.wall_seconds()},
                       run);
   };
   if (resume_from.empty()) evaluate_now();
@@ -360,8 +353,8 @@ Result train(Env& env, Agent& agent, const SacConfig& config, Rng& rng, Observer
       needs_reset = true;
       notify_episode(observer, EpisodeEvent{run.step, run.episodes, episode_return, episode_length, step.terminated});
       notify_progress(observer, ProgressEvent{run.step, config.total_steps, run.episodes, run.gradient_steps,
-                                              loss_count ? loss_sum / double(loss_count) : 0.0, run.wall_seconds(),
-                                              run.session_seconds(), session_start_step, -1.0});
+                                              loss_count ? loss_sum / double(loss_count) : 0.0, run.clock.wall_seconds(),
+                                              run.clock.session_seconds(), session_start_step, -1.0});
       loss_sum = 0.0;
       loss_count = 0;
     } else {
@@ -395,7 +388,7 @@ Result train(Env& env, Agent& agent, const SacConfig& config, Rng& rng, Observer
   result.episodes = run.episodes;
   result.gradient_steps = run.gradient_steps;
   result.final_evaluation = *latest;
-  result.wall_seconds = run.wall_seconds();
+  result.wall_seconds = run.clock.wall_seconds();
   result.updates_per_second = update_seconds > 0 ? double(session_updates) / update_seconds : 0.0;
   notify_finish(observer, result);
   return result;
