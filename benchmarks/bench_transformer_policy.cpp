@@ -4,7 +4,7 @@
 // (obs 8, goal 5, 4 actions). scripts/torch_gcsl_policy_bench times the same model in PyTorch.
 //   bench_transformer_policy --benchmark_filter=gated
 // train_step/N trains in length groups of N sequences (32, the default), train_step/0 in one
-// padded batch.
+// padded batch. episode/ is one GCSL episode's compute (50 acting calls, 50 updates).
 #include <benchmark/benchmark.h>
 
 #include <vector>
@@ -76,6 +76,36 @@ void act_step(benchmark::State& state) {
   }
 }
 
+// One GCSL episode's compute after the random phase: 50 acting forwards over the growing
+// history, then 50 updates (hindsight batch of 256 sampled from the buffer, forward, backward,
+// Adam, EMA), as gcsl::train does per episode (environment physics excluded: lunar's 50 steps
+// cost about 1.3 ms). env_steps/s = 50 per episode.
+template <class Policy>
+void episode(benchmark::State& state) {
+  gcrl::Rng rng(0);
+  Policy policy(rng);
+  gcrl::nn::Adam<float> adam(policy.parameters(), {5e-4, 0.9, 0.999, 1e-8, 0.0});
+  const auto buffer = random_buffer(rng);
+  typename Policy::Batch batch;
+  gcrl::Vec<double, 8> observation = gcrl::Vec<double, 8>::Random();
+  gcrl::Vec<double, 5> goal = gcrl::Vec<double, 5>::Random();
+  for (auto _ : state) {
+    policy.reset_episode();
+    for (int t = 0; t < horizon; ++t) {
+      benchmark::DoNotOptimize(policy.logits(observation, goal).data());
+      observation(t % 8) += 0.01;
+    }
+    for (int u = 0; u < horizon; ++u) {
+      gcrl::algo::sample_hindsight_batch<LunarShapes>(buffer, batch_size, Policy::needs_trajectories, rng, batch);
+      policy.parameters().zero_grad();
+      benchmark::DoNotOptimize(policy.accumulate_gradients(batch));
+      adam.step(policy.parameters());
+      if constexpr (requires { policy.after_optimizer_step(); }) policy.after_optimizer_step();
+    }
+  }
+  state.counters["env_steps/s"] = benchmark::Counter(double(horizon), benchmark::Counter::kIsIterationInvariantRate);
+}
+
 namespace presets = gcrl::nn::presets;
 template <class Config>
 using Policy = gcrl::nn::TransformerPolicy<float, LunarShapes, Config>;
@@ -88,4 +118,5 @@ BENCHMARK(train_step<WithTarget<presets::Gated<true>>>)->Name("train_step/gated+
 BENCHMARK(train_step<Policy<presets::Gated<false>>>)->Name("train_step/gated")->Arg(32)->Unit(benchmark::kMillisecond);
 BENCHMARK(train_step<Policy<presets::Constrained<false>>>)->Name("train_step/constrained")->Arg(32)->Unit(benchmark::kMillisecond);
 BENCHMARK(train_step<Policy<presets::FullS<false>>>)->Name("train_step/full-s")->Arg(32)->Unit(benchmark::kMillisecond);
+BENCHMARK(episode<WithTarget<presets::Gated<true>>>)->Name("episode/gated+tgt+vr")->Unit(benchmark::kMillisecond)->MinTime(2.0);
 BENCHMARK(act_step<Policy<presets::Gated<true>>>)->Name("act/gated+vr")->Arg(1)->Arg(25)->Arg(50)->Unit(benchmark::kMicrosecond);
