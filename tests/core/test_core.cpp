@@ -79,6 +79,24 @@ TEST_CASE("parameter arena: aligned named tensors, overflow is an error") {
   CHECK(b.grad[0] == 0);
 }
 
+TEST_CASE("parameter arena replica: the shared values, gradients of its own, the same tensors in order") {
+  using Arena = ParameterArena<float>;
+  Arena arena(Arena::footprint(10) + Arena::footprint(3));
+  auto a = arena.take("a", {2, 5});
+  auto b = arena.take("b", {3});
+  Arena replica(arena, Arena::SharedValues{});
+  auto ra = replica.take("a", {2, 5});
+  CHECK(ra.value == a.value);  // the same memory, not a copy
+  CHECK(ra.grad != a.grad);
+  ra.grad[0] = 7;
+  CHECK(a.grad[0] == 0);
+  a.value[3] = 2.5f;
+  CHECK(replica.values()[3] == 2.5f);
+  CHECK_THROWS_WITH_AS(replica.take("c", {3}), doctest::Contains("not the shared arena's next tensor"), gcrl::Error);
+  CHECK_THROWS_AS(replica.take("b", {4}), gcrl::Error);  // right name, wrong size
+  CHECK(replica.take("b", {3}).value == b.value);
+}
+
 TEST_CASE("Rows falls back to column-major for one column") {
   CHECK(Rows<float, 4>::IsRowMajor);
   CHECK_FALSE(Rows<float, 1>::IsRowMajor);

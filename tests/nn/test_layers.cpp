@@ -1,5 +1,7 @@
 #include <doctest/doctest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <string>
 #include <type_traits>
@@ -222,6 +224,40 @@ void check_acting_copy(const char* name, double error_bound, double tie_margin) 
   check(std::type_identity<MlpPolicy<float, 2, 2, 9, 400, 300>>{}, 3);
   // Odd widths: an odd input count, output groups of 2 + 1 blocks, a single-block layer.
   check(std::type_identity<MlpPolicy<float, 3, 2, 5, 37, 21>>{}, 4);
+}
+
+TEST_CASE("MlpPolicy on two threads: the batch split in halves gives one thread's loss and gradients") {
+  using Policy = MlpPolicy<float, 4, 4, 9, 400, 300>;
+  Rng rng(31);
+  Policy policy(rng);
+  for (const int size : {256, 65, 63}) {  // halves; an odd split; too small to split (one thread's path)
+    Policy::Batch batch;
+    batch.resize(size, 1, false);
+    for (int r = 0; r < size; ++r) {
+      for (int i = 0; i < 4; ++i) batch.observations(r, i) = float(rng.normal());
+      for (int i = 0; i < 4; ++i) batch.goals(r, i) = float(rng.normal());
+      batch.actions[std::size_t(r)] = int(rng.below(9));
+    }
+    std::vector<float> grads[2];
+    float losses[2];
+    for (const int threads : {1, 2}) {
+      set_num_threads(threads);
+      policy.parameters().zero_grad();
+      losses[threads - 1] = policy.accumulate_gradients(batch);
+      grads[threads - 1].assign(policy.parameters().grads().begin(), policy.parameters().grads().end());
+    }
+    set_num_threads(1);
+    CAPTURE(size);
+    CHECK(losses[1] == doctest::Approx(losses[0]).epsilon(1e-6));
+    float scale = 0, worst = 0;
+    for (std::size_t i = 0; i < grads[0].size(); ++i) {
+      scale = std::max(scale, std::abs(grads[0][i]));
+      worst = std::max(worst, std::abs(grads[0][i] - grads[1][i]));
+    }
+    CHECK(scale > 0);
+    CHECK(worst <= 1e-5f * scale);
+    if (size < 2 * Policy::min_rows_per_half) CHECK(worst == 0);
+  }
 }
 
 TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up new weights") {

@@ -35,7 +35,16 @@ class ParameterArena {
     return (size + alignment_scalars - 1) / alignment_scalars * alignment_scalars;
   }
 
-  explicit ParameterArena(std::size_t capacity) : values_(capacity, S(0)), grads_(capacity, S(0)) {}
+  explicit ParameterArena(std::size_t capacity)
+      : values_(capacity, S(0)), grads_(capacity, S(0)), value_data_(values_.data()), capacity_(capacity) {}
+
+  // A replica for data-parallel training: `shared`'s values (not copied: the same memory) with
+  // gradients of its own. A model built on it carves the same tensors in the same order, so
+  // it computes with the shared weights and writes its gradients here. `shared` must outlive it.
+  struct SharedValues {};
+  ParameterArena(ParameterArena& shared, SharedValues)
+      : grads_(shared.capacity_, S(0)), value_data_(shared.value_data_), capacity_(shared.capacity_),
+        shared_(&shared) {}
 
   // Layers point into the buffers: no copies. A move keeps the buffers where they are.
   ParameterArena(const ParameterArena&) = delete;
@@ -52,17 +61,21 @@ class ParameterArena {
   Slice take(std::string name, std::initializer_list<std::int64_t> shape) {
     std::size_t size = 1;
     for (auto extent : shape) size *= static_cast<std::size_t>(extent);
-    if (used_ + footprint(size) > values_.size())
-      throw Error("parameter arena overflow while adding '" + name + "' (capacity " +
-                  std::to_string(values_.size()) + ")");
+    if (used_ + footprint(size) > capacity_)
+      throw Error("parameter arena overflow while adding '" + name + "' (capacity " + std::to_string(capacity_) +
+                  ")");
+    if (shared_ != nullptr && (tensors_.size() >= shared_->tensors_.size() ||
+                               shared_->tensors_[tensors_.size()].name != name ||
+                               shared_->tensors_[tensors_.size()].size != size))
+      throw Error("replica arena: '" + name + "' is not the shared arena's next tensor");
     tensors_.push_back(TensorInfo{std::move(name), std::vector<std::int64_t>(shape), used_, size});
-    Slice slice{values_.data() + used_, grads_.data() + used_};
+    Slice slice{value_data_ + used_, grads_.data() + used_};
     used_ += footprint(size);
     return slice;
   }
 
-  std::span<S> values() { return {values_.data(), values_.size()}; }
-  std::span<const S> values() const { return {values_.data(), values_.size()}; }
+  std::span<S> values() { return {value_data_, capacity_}; }
+  std::span<const S> values() const { return {value_data_, capacity_}; }
   std::span<S> grads() { return {grads_.data(), grads_.size()}; }
   std::span<const S> grads() const { return {grads_.data(), grads_.size()}; }
   const std::vector<TensorInfo>& tensors() const { return tensors_; }
@@ -80,10 +93,10 @@ class ParameterArena {
       if (tensor.name == name) return &tensor;
     return nullptr;
   }
-  std::span<S> value_of(const TensorInfo& tensor) { return {values_.data() + tensor.offset, tensor.size}; }
+  std::span<S> value_of(const TensorInfo& tensor) { return {value_data_ + tensor.offset, tensor.size}; }
   std::span<S> grad_of(const TensorInfo& tensor) { return {grads_.data() + tensor.offset, tensor.size}; }
   std::span<const S> value_of(const TensorInfo& tensor) const {
-    return {values_.data() + tensor.offset, tensor.size};
+    return {value_data_ + tensor.offset, tensor.size};
   }
   std::span<const S> grad_of(const TensorInfo& tensor) const {
     return {grads_.data() + tensor.offset, tensor.size};
@@ -92,7 +105,7 @@ class ParameterArena {
   void zero_grad() { std::fill(grads_.begin(), grads_.end(), S(0)); }
 
   bool same_layout(const ParameterArena& other) const {
-    if (tensors_.size() != other.tensors_.size() || values_.size() != other.values_.size()) return false;
+    if (tensors_.size() != other.tensors_.size() || capacity_ != other.capacity_) return false;
     for (std::size_t i = 0; i < tensors_.size(); ++i)
       if (tensors_[i].name != other.tensors_[i].name || tensors_[i].shape != other.tensors_[i].shape)
         return false;
@@ -101,12 +114,15 @@ class ParameterArena {
 
   void copy_values_from(const ParameterArena& other) {
     if (!same_layout(other)) throw Error("cannot copy parameters between models of different layouts");
-    std::copy(other.values_.begin(), other.values_.end(), values_.begin());
+    std::copy(other.value_data_, other.value_data_ + other.capacity_, value_data_);
   }
 
  private:
-  std::vector<S, AlignedAllocator<S>> values_;
+  std::vector<S, AlignedAllocator<S>> values_;  // empty in a replica
   std::vector<S, AlignedAllocator<S>> grads_;
+  S* value_data_;                               // values_, or the shared arena's (a move keeps both)
+  std::size_t capacity_;
+  const ParameterArena* shared_ = nullptr;
   std::vector<TensorInfo> tensors_;
   std::size_t used_ = 0;
 };

@@ -12,6 +12,7 @@
 #include "gcrl/core/random.hpp"
 #include "gcrl/nn/losses.hpp"
 #include "gcrl/nn/mlp.hpp"
+#include "gcrl/nn/thread_pool.hpp"
 
 namespace gcrl::nn {
 
@@ -28,7 +29,11 @@ class MlpPolicy {
   using Batch = GoalConditionedBatch<S, ObsDim, GoalDim>;
   using Logits = RowVec<S, NumActions>;
 
-  explicit MlpPolicy(Rng& rng) : arena_(Network::arena_size), network_(arena_, "net") { network_.init_default(rng); }
+  explicit MlpPolicy(Rng& rng)
+      : arena_(Network::arena_size), network_(arena_, "net"), replica_arena_(arena_, typename ParameterArena<S>::SharedValues{}),
+        replica_(replica_arena_, "net") {
+    network_.init_default(rng);
+  }
   MlpPolicy(const MlpPolicy&) = delete;
   MlpPolicy& operator=(const MlpPolicy&) = delete;
 
@@ -40,6 +45,7 @@ class MlpPolicy {
   // Mean cross-entropy of the batch's target actions; adds its gradient to the arena's.
   S accumulate_gradients(const Batch& batch) {
     const int size = batch.size();
+    if (pool_threads() >= 2 && size >= 2 * min_rows_per_half) return accumulate_in_halves(batch);
     train_input_.resize(size, input_dim);
     train_input_.template leftCols<ObsDim>() = batch.observations;
     train_input_.template rightCols<GoalDim>() = batch.goals;
@@ -50,6 +56,9 @@ class MlpPolicy {
   }
 
   void reset_episode() {}
+
+  // Batches of at least twice this many rows are split between two threads (see below).
+  static constexpr int min_rows_per_half = 32;
 
   // Batch-1 logits of one (observation, goal); no allocation after the first call.
   template <class ObsVec, class GoalVec>
@@ -67,10 +76,48 @@ class MlpPolicy {
   }
 
  private:
+  // Two threads: each runs forward and backward on its half of the batch, the second with the
+  // replica (the same weights, its own gradients), and then each adds half of the replica's
+  // gradients to the arena's. Splitting every product instead moved each activation between
+  // the cores several times per step; this moves the gradients once. The sums are those of
+  // one thread up to rounding, and the same on every run with two threads.
+  S accumulate_in_halves(const Batch& batch) {
+    const int size = batch.size(), half = size / 2;
+    S losses[2] = {S(0), S(0)};
+    auto pass = [&](int part, int) noexcept {
+      const int first = part == 0 ? 0 : half, rows = part == 0 ? half : size - half;
+      Rows<S, input_dim>& input = part == 0 ? train_input_ : replica_input_;
+      typename Network::Workspace& ws = part == 0 ? train_workspace_ : replica_workspace_;
+      Network& network = part == 0 ? network_ : replica_;
+      if (part == 1) replica_arena_.zero_grad();  // on the core that fills it
+      input.resize(rows, input_dim);
+      input.template leftCols<ObsDim>() = batch.observations.middleRows(first, rows);
+      input.template rightCols<GoalDim>() = batch.goals.middleRows(first, rows);
+      const auto& logits = network.forward(input, ws);
+      const std::span<const int> actions(batch.actions.data() + first, std::size_t(rows));
+      const S share = S(rows) / S(size);  // each half's mean, weighted into the batch mean
+      losses[part] = share * softmax_cross_entropy<S, NumActions>(logits, actions, ws.output_gradient());
+      ws.output_gradient() *= share;
+      network.backward(input, ws, nullptr);
+    };
+    parallel_for(2, pass);
+    auto reduce = [&](int part, int parts) noexcept {
+      const auto grads = arena_.grads();
+      const auto replica = replica_arena_.grads();
+      const std::size_t begin = grads.size() * std::size_t(part) / std::size_t(parts);
+      const std::size_t end = grads.size() * std::size_t(part + 1) / std::size_t(parts);
+      for (std::size_t i = begin; i < end; ++i) grads[i] += replica[i];
+    };
+    parallel_for(2, reduce);
+    return losses[0] + losses[1];
+  }
+
   ParameterArena<S> arena_;
   Network network_;
-  Rows<S, input_dim> train_input_;
-  typename Network::Workspace train_workspace_;
+  ParameterArena<S> replica_arena_;
+  Network replica_;
+  Rows<S, input_dim> train_input_, replica_input_;
+  typename Network::Workspace train_workspace_, replica_workspace_;
   Rows<S, input_dim> act_input_;
   typename Network::Workspace act_workspace_;
   Logits last_logits_;
