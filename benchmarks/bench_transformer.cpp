@@ -11,15 +11,18 @@
 //                    and a goal token (T = 51), the hindsight key-padding mask for src and memory, one
 //                    learned decoder query → Linear → logits, CE; batch 256
 // GFLOP/s counts matrix-product flops as torch_bench.py does (training = 3 × forward, attention
-// dense); the S-size count follows the same rules. Arg: threads.
+// dense); the S-size count follows the same rules. Arg: threads (2: by halves of the batch,
+// nn::BatchHalves).
 #include <benchmark/benchmark.h>
 
 #include <array>
 #include <cstdint>
+#include <optional>
 #include <vector>
 
 #include "gcrl/nn/activations.hpp"
 #include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/batch_halves.hpp"
 #include "gcrl/nn/decoder_stack.hpp"
 #include "gcrl/nn/embedding.hpp"
 #include "gcrl/nn/encoder_stack.hpp"
@@ -43,6 +46,42 @@ double block_forward_flops(double batch, double length, double d, double layers)
   return layers * (2 * batch * length * d * (3 * d + d + 4 * d + 4 * d) + 4 * batch * length * length * d);
 }
 
+// The timed loop of every workload: zero the gradients, one step, Adam. With two threads the
+// step runs by halves of the batch (nn::BatchHalves: a replica over the same weights).
+template <class Model>
+void train_loop(benchmark::State& state, Rng& rng, const std::vector<typename Model::Batch>& batches, double flops) {
+  const int threads = int(state.range(0));
+  nn::set_num_threads(threads);
+  ParameterArena<S> arena(Model::arena_size);
+  Model model(arena, rng);
+  std::optional<nn::BatchHalves<S, Model>> halves;
+  std::vector<std::array<typename Model::Batch, 2>> parts;
+  if (threads >= 2) {
+    halves.emplace(arena, rng, false);
+    for (const auto& batch : batches) parts.push_back(Model::split(batch));
+  }
+  nn::Adam<S> adam(arena, {1e-4, 0.9, 0.999, 1e-8, 0.0});
+  auto step = [&](std::size_t i) {
+    arena.zero_grad();
+    S loss = 0;
+    if (halves) {
+      S losses[2];
+      halves->run(arena, model, [&](int part, Model& m) noexcept { losses[part] = m.step(parts[i][std::size_t(part)], S(0.5)); });
+      loss = losses[0] + losses[1];
+    } else {
+      loss = model.step(batches[i]);
+    }
+    adam.step(arena);
+    return loss;
+  };
+  std::size_t next = 0;
+  for (int i = 0; i < 3; ++i) step(next++ % batches.size());  // warm-up: workspaces are sized and first touched
+  for (auto _ : state) benchmark::DoNotOptimize(step(next++ % batches.size()));
+  state.counters["GFLOP/s"] = benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["params"] = double(arena.parameter_count());
+  nn::set_num_threads(1);
+}
+
 // ------------------------------------------------------------------------- workload c
 
 template <int Heads>
@@ -52,9 +91,10 @@ struct GcslTransformer {
   static constexpr std::size_t arena_size = 2 * nn::Linear<S, obs, d>::arena_size +
                                             ParameterArena<S>::footprint(2 * d) + Stack::arena_size +
                                             nn::Linear<S, d, actions>::arena_size;
-  explicit GcslTransformer(Rng& rng)
-      : arena(arena_size), embed_state(arena, "embed_state"), embed_goal(arena, "embed_goal"),
+  GcslTransformer(ParameterArena<S>& arena_, Rng& rng, bool initialise = true)
+      : arena(arena_), embed_state(arena, "embed_state"), embed_goal(arena, "embed_goal"),
         pos(arena.take("pos", {1, 2, d})), stack(arena, "", rng), head(arena, "head") {
+    if (!initialise) return;
     embed_state.init_default(rng);
     embed_goal.init_default(rng);
     stack.init_default(rng);
@@ -65,8 +105,18 @@ struct GcslTransformer {
     Rows<S, goal> goals;
     std::vector<int> actions;
   };
-  // Mean CE; the gradients accumulate in the arena.
-  S step(const Batch& batch) {
+  static std::array<Batch, 2> split(const Batch& batch) {
+    const int half = int(batch.states.rows()) / 2;
+    std::array<Batch, 2> parts;
+    for (int p = 0; p < 2; ++p) {
+      parts[std::size_t(p)].states = batch.states.middleRows(p * half, half);
+      parts[std::size_t(p)].goals = batch.goals.middleRows(p * half, half);
+      parts[std::size_t(p)].actions.assign(batch.actions.begin() + p * half, batch.actions.begin() + (p + 1) * half);
+    }
+    return parts;
+  }
+  // Mean CE times `share`; the gradients accumulate in the arena.
+  S step(const Batch& batch, S share = 1) {
     const int b = int(batch.states.rows());
     embed_state.forward(batch.states, state_tokens);
     embed_goal.forward(batch.goals, goal_tokens);
@@ -80,7 +130,8 @@ struct GcslTransformer {
     last.resize(b, d);
     for (int r = 0; r < b; ++r) last.row(r) = y.row(2 * r + 1);
     head.forward(last, logits);
-    const S loss = nn::softmax_cross_entropy<S, actions>(logits, batch.actions, dlogits);
+    const S loss = share * nn::softmax_cross_entropy<S, actions>(logits, batch.actions, dlogits);
+    dlogits *= share;
     head.backward(last, dlogits, &dlast);
     dy.setZero(2 * b, d);
     for (int r = 0; r < b; ++r) dy.row(2 * r + 1) = dlast.row(r);
@@ -100,7 +151,7 @@ struct GcslTransformer {
     return 3 * (2 * b * d * (obs + goal) + block_forward_flops(b, 2, d, 3) + 2 * b * d * actions);
   }
 
-  ParameterArena<S> arena;
+  ParameterArena<S>& arena;
   nn::Linear<S, obs, d> embed_state, embed_goal;
   ParameterArena<S>::Slice pos;
   Stack stack;
@@ -113,10 +164,7 @@ struct GcslTransformer {
 template <int Heads>
 void c_gcsl_tf_train(benchmark::State& state) {
   using Model = GcslTransformer<Heads>;
-  nn::set_num_threads(int(state.range(0)));
   Rng rng(0);
-  Model model(rng);
-  nn::Adam<S> adam(model.arena, {1e-4, 0.9, 0.999, 1e-8, 0.0});
   constexpr int batch = 256;
   std::vector<typename Model::Batch> batches(pool);
   for (auto& b : batches) {
@@ -127,21 +175,7 @@ void c_gcsl_tf_train(benchmark::State& state) {
     b.actions.resize(batch);
     for (auto& a : b.actions) a = int(rng.below(Model::actions));
   }
-  std::size_t next = 0;
-  for (int i = 0; i < 3; ++i) {  // warm-up: workspaces are sized and first touched here
-    model.arena.zero_grad();
-    model.step(batches[next++ % pool]);
-    adam.step(model.arena);
-  }
-  for (auto _ : state) {
-    model.arena.zero_grad();
-    benchmark::DoNotOptimize(model.step(batches[next++ % pool]));
-    adam.step(model.arena);
-  }
-  state.counters["GFLOP/s"] =
-      benchmark::Counter(Model::train_flops(batch) * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-  state.counters["params"] = double(model.arena.parameter_count());
-  nn::set_num_threads(1);
+  train_loop<Model>(state, rng, batches, Model::train_flops(batch));
 }
 
 // ------------------------------------------------------------------------- workload b
@@ -154,10 +188,11 @@ struct DecisionTransformer {
       nn::Embedding<S, 1000, d>::arena_size + nn::Linear<S, 1, d>::arena_size + nn::Linear<S, state_dim, d>::arena_size +
       nn::Linear<S, act_dim, d>::arena_size + nn::LayerNorm<S, d>::arena_size + Stack::arena_size +
       nn::Linear<S, d, act_dim>::arena_size;
-  explicit DecisionTransformer(Rng& rng)
-      : arena(arena_size), embed_timestep(arena, "embed_timestep"), embed_return(arena, "embed_return"),
+  DecisionTransformer(ParameterArena<S>& arena_, Rng& rng, bool initialise = true)
+      : arena(arena_), embed_timestep(arena, "embed_timestep"), embed_return(arena, "embed_return"),
         embed_state(arena, "embed_state"), embed_action(arena, "embed_action"), embed_ln(arena, "embed_ln"),
         stack(arena, "", rng), head(arena, "head.0") {
+    if (!initialise) return;
     embed_timestep.init_default(rng);
     embed_return.init_default(rng);
     embed_state.init_default(rng);
@@ -173,7 +208,20 @@ struct DecisionTransformer {
     std::vector<int> timesteps;
     Rows<S, act_dim> targets;  // B·3K rows
   };
-  S step(const Batch& batch) {
+  static std::array<Batch, 2> split(const Batch& batch) {
+    const int half = int(batch.states.rows()) / context / 2 * context;  // whole sequences
+    std::array<Batch, 2> parts;
+    for (int p = 0; p < 2; ++p) {
+      auto& part = parts[std::size_t(p)];
+      part.states = batch.states.middleRows(p * half, half);
+      part.actions = batch.actions.middleRows(p * half, half);
+      part.returns = batch.returns.middleRows(p * half, half);
+      part.timesteps.assign(batch.timesteps.begin() + p * half, batch.timesteps.begin() + (p + 1) * half);
+      part.targets = batch.targets.middleRows(3 * p * half, 3 * half);
+    }
+    return parts;
+  }
+  S step(const Batch& batch, S share = 1) {
     const int steps = int(batch.states.rows()), b = steps / context;
     embed_timestep.forward(batch.timesteps, time);
     embed_return.forward(batch.returns, r_tok);
@@ -189,7 +237,8 @@ struct DecisionTransformer {
     const auto& y = stack.forward(normed, b, ws);
     head.forward(y, out);
     nn::Tanh::forward(out, out);
-    const S loss = nn::mean_squared_error<S, act_dim>(out, batch.targets, dout);
+    const S loss = share * nn::mean_squared_error<S, act_dim>(out, batch.targets, dout);
+    dout *= share;
     nn::Tanh::backward(out, dout, dout);
     head.backward(y, dout, &dy);
     stack.backward(normed, dy, ws, &dy);
@@ -211,7 +260,7 @@ struct DecisionTransformer {
                 2 * b * length * d * act_dim);
   }
 
-  ParameterArena<S> arena;
+  ParameterArena<S>& arena;
   nn::Embedding<S, 1000, d> embed_timestep;
   nn::Linear<S, 1, d> embed_return;
   nn::Linear<S, state_dim, d> embed_state;
@@ -228,10 +277,7 @@ struct DecisionTransformer {
 template <int Heads>
 void b_dt_train(benchmark::State& state) {
   using Model = DecisionTransformer<Heads>;
-  nn::set_num_threads(int(state.range(0)));
   Rng rng(0);
-  Model model(rng);
-  nn::Adam<S> adam(model.arena, {1e-4, 0.9, 0.999, 1e-8, 0.0});
   constexpr int batch = 64, steps = batch * Model::context;
   std::vector<typename Model::Batch> batches(pool);
   for (auto& b : batches) {
@@ -246,21 +292,7 @@ void b_dt_train(benchmark::State& state) {
     b.timesteps.resize(steps);
     for (auto& t : b.timesteps) t = int(rng.below(1000));
   }
-  std::size_t next = 0;
-  for (int i = 0; i < 3; ++i) {  // warm-up: workspaces are sized and first touched here
-    model.arena.zero_grad();
-    model.step(batches[next++ % pool]);
-    adam.step(model.arena);
-  }
-  for (auto _ : state) {
-    model.arena.zero_grad();
-    benchmark::DoNotOptimize(model.step(batches[next++ % pool]));
-    adam.step(model.arena);
-  }
-  state.counters["GFLOP/s"] =
-      benchmark::Counter(Model::train_flops(batch) * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-  state.counters["params"] = double(model.arena.parameter_count());
-  nn::set_num_threads(1);
+  train_loop<Model>(state, rng, batches, Model::train_flops(batch));
 }
 
 // ------------------------------------------------------------------------- the report's S size
@@ -273,10 +305,11 @@ struct GcslEncoderDecoder {
   static constexpr std::size_t arena_size = nn::Linear<S, obs, d>::arena_size + nn::Linear<S, goal, d>::arena_size +
                                             nn::Embedding<S, 1, d>::arena_size + Encoder::arena_size +
                                             Decoder::arena_size + nn::Linear<S, d, actions>::arena_size;
-  explicit GcslEncoderDecoder(Rng& rng)
-      : arena(arena_size), embed_state(arena, "embed_state"), embed_goal(arena, "embed_goal"),
+  GcslEncoderDecoder(ParameterArena<S>& arena_, Rng& rng, bool initialise = true)
+      : arena(arena_), embed_state(arena, "embed_state"), embed_goal(arena, "embed_goal"),
         query(arena, "query"), encoder(arena, "transformer.encoder", rng), decoder(arena, "transformer.decoder", rng),
         head(arena, "head") {
+    if (!initialise) return;
     embed_state.init_default(rng);
     embed_goal.init_default(rng);
     query.init_default(rng);
@@ -290,7 +323,19 @@ struct GcslEncoderDecoder {
     std::vector<std::uint8_t> padding;  // B × 51: hidden = 1
     std::vector<int> actions;
   };
-  S step(const Batch& batch) {
+  static std::array<Batch, 2> split(const Batch& batch) {
+    const int half = int(batch.goals.rows()) / 2;
+    std::array<Batch, 2> parts;
+    for (int p = 0; p < 2; ++p) {
+      auto& part = parts[std::size_t(p)];
+      part.states = batch.states.middleRows(p * half * states, half * states);
+      part.goals = batch.goals.middleRows(p * half, half);
+      part.padding.assign(batch.padding.begin() + p * half * length, batch.padding.begin() + (p + 1) * half * length);
+      part.actions.assign(batch.actions.begin() + p * half, batch.actions.begin() + (p + 1) * half);
+    }
+    return parts;
+  }
+  S step(const Batch& batch, S share = 1) {
     const int b = int(batch.goals.rows());
     embed_state.forward(batch.states, state_tokens);
     embed_goal.forward(batch.goals, goal_tokens);
@@ -305,7 +350,8 @@ struct GcslEncoderDecoder {
     const auto& memory = encoder.forward(tokens, b, mask, encoder_ws);
     const auto& decoded = decoder.forward(queries, memory, b, {}, mask, decoder_ws);
     head.forward(decoded, logits);
-    const S loss = nn::softmax_cross_entropy<S, actions>(logits, batch.actions, dlogits);
+    const S loss = share * nn::softmax_cross_entropy<S, actions>(logits, batch.actions, dlogits);
+    dlogits *= share;
     head.backward(decoded, dlogits, &dqueries);
     decoder.backward(queries, memory, dqueries, decoder_ws, &dqueries, &dmemory);
     query.backward(zeros, dqueries);
@@ -329,7 +375,7 @@ struct GcslEncoderDecoder {
                 2 * b * d * actions);
   }
 
-  ParameterArena<S> arena;
+  ParameterArena<S>& arena;
   nn::Linear<S, obs, d> embed_state;
   nn::Linear<S, goal, d> embed_goal;
   nn::Embedding<S, 1, d> query;
@@ -345,10 +391,7 @@ struct GcslEncoderDecoder {
 
 void s_gcsl_encdec_train(benchmark::State& state) {
   using Model = GcslEncoderDecoder;
-  nn::set_num_threads(int(state.range(0)));
   Rng rng(0);
-  Model model(rng);
-  nn::Adam<S> adam(model.arena, {1e-4, 0.9, 0.999, 1e-8, 0.0});
   constexpr int batch = 256;
   std::vector<Model::Batch> batches(pool);
   for (auto& b : batches) {
@@ -366,21 +409,7 @@ void s_gcsl_encdec_train(benchmark::State& state) {
     b.actions.resize(batch);
     for (auto& a : b.actions) a = int(rng.below(Model::actions));
   }
-  std::size_t next = 0;
-  for (int i = 0; i < 3; ++i) {  // warm-up: workspaces are sized and first touched here
-    model.arena.zero_grad();
-    model.step(batches[next++ % pool]);
-    adam.step(model.arena);
-  }
-  for (auto _ : state) {
-    model.arena.zero_grad();
-    benchmark::DoNotOptimize(model.step(batches[next++ % pool]));
-    adam.step(model.arena);
-  }
-  state.counters["GFLOP/s"] =
-      benchmark::Counter(Model::train_flops(batch) * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-  state.counters["params"] = double(model.arena.parameter_count());
-  nn::set_num_threads(1);
+  train_loop<Model>(state, rng, batches, Model::train_flops(batch));
 }
 
 BENCHMARK(b_dt_train<1>)->Name("b_dt_train/d128-L3-H1-T60-B64")->Arg(1)->Arg(2)->UseRealTime();

@@ -6,6 +6,7 @@
 // (fixtures from scripts/make_block_fixtures).
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <functional>
@@ -15,6 +16,7 @@
 #include "../golden_check.hpp"
 #include "../gradient_check.hpp"
 #include "gcrl/core/safetensors.hpp"
+#include "gcrl/nn/batch_halves.hpp"
 #include "gcrl/nn/checkpoint.hpp"
 #include "gcrl/nn/decoder_stack.hpp"
 #include "gcrl/nn/encoder_stack.hpp"
@@ -318,6 +320,45 @@ TEST_CASE("decoder stack: gradients of target and memory, causal target mask, pa
   check_parameters(arena, loss);
   check_input(tgt, dtgt, loss, "dtgt");
   check_input(memory, dmemory, loss, "dmemory");
+}
+
+TEST_CASE("BatchHalves: a GPT stack trained by halves of the batch on two threads gets the whole batch's gradients") {
+  Rng rng(9);
+  using Stack = GptStack<double, GptConfig<8, 2, 2>>;
+  ParameterArena<double> arena(Stack::arena_size);
+  Stack stack(arena, "", rng);
+  randomize(arena, rng);
+  BatchHalves<double, Stack> halves(arena, "", rng);
+  const int batch = 6, length = 5;
+  const auto x = random_rows<8>(batch * length, rng);
+  const auto dy = random_rows<8>(batch * length, rng);
+  Stack::Workspace ws;
+  stack.forward(x, batch, ws);
+  arena.zero_grad();
+  stack.backward(x, dy, ws, nullptr);
+  const std::vector<double> whole(arena.grads().begin(), arena.grads().end());
+  for (const int threads : {2, 1}) {  // on one thread the two halves run one after the other
+    set_num_threads(threads);
+    arena.zero_grad();
+    Stack::Workspace part_ws[2];
+    halves.run(arena, stack, [&](int part, Stack& model) noexcept {
+      const int first = decltype(halves)::first_row(part, batch), rows = decltype(halves)::row_count(part, batch);
+      const Rows<double, 8> xs = x.middleRows(first * length, rows * length);
+      const Rows<double, 8> dys = dy.middleRows(first * length, rows * length);
+      model.forward(xs, rows, part_ws[part]);
+      model.backward(xs, dys, part_ws[part], nullptr);
+    });
+    set_num_threads(1);
+    CAPTURE(threads);
+    double worst = 0, scale = 0;
+    for (std::size_t i = 0; i < whole.size(); ++i) {
+      worst = std::max(worst, std::abs(whole[i] - arena.grads()[i]));
+      scale = std::max(scale, std::abs(whole[i]));
+    }
+    CHECK(scale > 0);
+    CHECK(worst < 1e-12 * scale);
+  }
+  CHECK(halves.replica_parameters().values().data() == arena.values().data());  // one set of weights
 }
 
 TEST_CASE("GPT stack: blocks.{i} and ln_f, causal gradients") {

@@ -10,6 +10,7 @@
 #include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/core/parameter_arena.hpp"
 #include "gcrl/core/random.hpp"
+#include "gcrl/nn/batch_halves.hpp"
 #include "gcrl/nn/losses.hpp"
 #include "gcrl/nn/mlp.hpp"
 #include "gcrl/nn/thread_pool.hpp"
@@ -30,8 +31,7 @@ class MlpPolicy {
   using Logits = RowVec<S, NumActions>;
 
   explicit MlpPolicy(Rng& rng)
-      : arena_(Network::arena_size), network_(arena_, "net"), replica_arena_(arena_, typename ParameterArena<S>::SharedValues{}),
-        replica_(replica_arena_, "net") {
+      : arena_(Network::arena_size), network_(arena_, "net"), halves_(arena_, "net") {
     network_.init_default(rng);
   }
   MlpPolicy(const MlpPolicy&) = delete;
@@ -76,20 +76,14 @@ class MlpPolicy {
   }
 
  private:
-  // Two threads: each runs forward and backward on its half of the batch, the second with the
-  // replica (the same weights, its own gradients), and then each adds half of the replica's
-  // gradients to the arena's. Splitting every product instead moved each activation between
-  // the cores several times per step; this moves the gradients once. The sums are those of
-  // one thread up to rounding, and the same on every run with two threads.
+  // Two threads: each runs forward and backward on its half of the batch (batch_halves.hpp).
   S accumulate_in_halves(const Batch& batch) {
-    const int size = batch.size(), half = size / 2;
+    const int size = batch.size();
     S losses[2] = {S(0), S(0)};
-    auto pass = [&](int part, int) noexcept {
-      const int first = part == 0 ? 0 : half, rows = part == 0 ? half : size - half;
+    halves_.run(arena_, network_, [&](int part, Network& network) noexcept {
+      const int first = Halves::first_row(part, size), rows = Halves::row_count(part, size);
       Rows<S, input_dim>& input = part == 0 ? train_input_ : replica_input_;
       typename Network::Workspace& ws = part == 0 ? train_workspace_ : replica_workspace_;
-      Network& network = part == 0 ? network_ : replica_;
-      if (part == 1) replica_arena_.zero_grad();  // on the core that fills it
       input.resize(rows, input_dim);
       input.template leftCols<ObsDim>() = batch.observations.middleRows(first, rows);
       input.template rightCols<GoalDim>() = batch.goals.middleRows(first, rows);
@@ -99,23 +93,14 @@ class MlpPolicy {
       losses[part] = share * softmax_cross_entropy<S, NumActions>(logits, actions, ws.output_gradient());
       ws.output_gradient() *= share;
       network.backward(input, ws, nullptr);
-    };
-    parallel_for(2, pass);
-    auto reduce = [&](int part, int parts) noexcept {
-      const auto grads = arena_.grads();
-      const auto replica = replica_arena_.grads();
-      const std::size_t begin = grads.size() * std::size_t(part) / std::size_t(parts);
-      const std::size_t end = grads.size() * std::size_t(part + 1) / std::size_t(parts);
-      for (std::size_t i = begin; i < end; ++i) grads[i] += replica[i];
-    };
-    parallel_for(2, reduce);
+    });
     return losses[0] + losses[1];
   }
 
+  using Halves = BatchHalves<S, Network>;
   ParameterArena<S> arena_;
   Network network_;
-  ParameterArena<S> replica_arena_;
-  Network replica_;
+  Halves halves_;
   Rows<S, input_dim> train_input_, replica_input_;
   typename Network::Workspace train_workspace_, replica_workspace_;
   Rows<S, input_dim> act_input_;
