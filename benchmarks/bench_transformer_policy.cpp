@@ -4,7 +4,8 @@
 // (obs 8, goal 5, 4 actions). scripts/torch_gcsl_policy_bench times the same model in PyTorch.
 //   bench_transformer_policy --benchmark_filter=gated
 // train_step/N trains in length groups of N sequences (32, the default), train_step/0 in one
-// padded batch. episode/ is one GCSL episode's compute (50 acting calls, 50 updates).
+// padded batch. episode/ is one GCSL episode's compute (50 acting calls, 50 updates); the _2t
+// names run on two threads.
 #include <benchmark/benchmark.h>
 
 #include <vector>
@@ -13,6 +14,7 @@
 #include "gcrl/algo/trajectory_buffer.hpp"
 #include "gcrl/env/lunar_goal.hpp"
 #include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/gemm.hpp"
 #include "gcrl/nn/target_network_policy.hpp"
 #include "gcrl/nn/transformer_policy.hpp"
 
@@ -35,8 +37,9 @@ gcrl::algo::TrajectoryBuffer<8> random_buffer(gcrl::Rng& rng) {
   return buffer;
 }
 
-template <class Policy>
+template <class Policy, int Threads = 1>
 void train_step(benchmark::State& state) {
+  gcrl::nn::set_num_threads(Threads);
   gcrl::Rng rng(0);
   Policy policy(rng);
   const int group_size = state.range(0) == 0 ? batch_size : static_cast<int>(state.range(0));
@@ -57,6 +60,7 @@ void train_step(benchmark::State& state) {
     if constexpr (requires { policy.after_optimizer_step(); }) policy.after_optimizer_step();
   }
   state.counters["params"] = double(policy.parameters().parameter_count());
+  gcrl::nn::set_num_threads(1);
 }
 
 // Acting at step t of an episode: the history holds t + 1 observations.
@@ -80,8 +84,9 @@ void act_step(benchmark::State& state) {
 // history, then 50 updates (hindsight batch of 256 sampled from the buffer, forward, backward,
 // Adam, EMA), as gcsl::train does per episode (environment physics excluded: lunar's 50 steps
 // cost about 1.3 ms). env_steps/s = 50 per episode.
-template <class Policy>
+template <class Policy, int Threads = 1>
 void episode(benchmark::State& state) {
+  gcrl::nn::set_num_threads(Threads);
   gcrl::Rng rng(0);
   Policy policy(rng);
   gcrl::nn::Adam<float> adam(policy.parameters(), {5e-4, 0.9, 0.999, 1e-8, 0.0});
@@ -104,6 +109,7 @@ void episode(benchmark::State& state) {
     }
   }
   state.counters["env_steps/s"] = benchmark::Counter(double(horizon), benchmark::Counter::kIsIterationInvariantRate);
+  gcrl::nn::set_num_threads(1);
 }
 
 namespace presets = gcrl::nn::presets;
@@ -119,4 +125,6 @@ BENCHMARK(train_step<Policy<presets::Gated<false>>>)->Name("train_step/gated")->
 BENCHMARK(train_step<Policy<presets::Constrained<false>>>)->Name("train_step/constrained")->Arg(32)->Unit(benchmark::kMillisecond);
 BENCHMARK(train_step<Policy<presets::FullS<false>>>)->Name("train_step/full-s")->Arg(32)->Unit(benchmark::kMillisecond);
 BENCHMARK(episode<WithTarget<presets::Gated<true>>>)->Name("episode/gated+tgt+vr")->Unit(benchmark::kMillisecond)->MinTime(2.0);
+BENCHMARK(train_step<WithTarget<presets::Gated<true>>, 2>)->Name("train_step_2t/gated+tgt+vr")->Arg(32)->UseRealTime()->Unit(benchmark::kMillisecond);
+BENCHMARK(episode<WithTarget<presets::Gated<true>>, 2>)->Name("episode_2t/gated+tgt+vr")->UseRealTime()->Unit(benchmark::kMillisecond)->MinTime(2.0);
 BENCHMARK(act_step<Policy<presets::Gated<true>>>)->Name("act/gated+vr")->Arg(1)->Arg(25)->Arg(50)->Unit(benchmark::kMicrosecond);

@@ -1,6 +1,7 @@
 // The transformer GCSL policies: every variant's whole forward pass is gradient-checked in
 // double, the hindsight mask hides exactly what it should, acting from an episode's history
 // gives the training forward's logits, and the TGT wrapper follows its EMA.
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -8,6 +9,7 @@
 
 #include "../gradient_check.hpp"
 #include "gcrl/core/random.hpp"
+#include "gcrl/nn/gemm.hpp"
 #include "gcrl/nn/target_network_policy.hpp"
 #include "gcrl/nn/transformer_policy.hpp"
 #include "tiny_policy.hpp"
@@ -124,6 +126,42 @@ TEST_CASE("transformer policy: training in length groups is exact") {
   check_grouping_is_exact<TinyConfig<Decoding::Sequence, GoalMixing::Gated, true>>();
   check_grouping_is_exact<TinyConfig<Decoding::Full, GoalMixing::Base, true>>();
   check_grouping_is_exact<TinyConfig<Decoding::Constrained, GoalMixing::Film, false>>();
+}
+
+namespace {
+// Two threads: the length groups alternate between the policy and its replica over the same
+// weights, whose gradients are summed in. Without dropout that is one thread's result.
+template <class Config>
+void check_two_threads_are_exact() {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(10);
+  Policy policy(rng);
+  policy.set_group_size(2);
+  const auto batch = random_batch<Policy>(7, rng);  // 4 groups: 2 on each thread
+  std::vector<double> grads[2];
+  double losses[2];
+  for (int threads : {1, 2, 2}) {  // twice on two threads: the replica is reused
+    nn::set_num_threads(threads);
+    policy.parameters().zero_grad();
+    losses[threads - 1] = policy.accumulate_gradients(batch);
+    grads[threads - 1].assign(policy.parameters().grads().begin(), policy.parameters().grads().end());
+  }
+  nn::set_num_threads(1);
+  double worst = 0.0, scale = 0.0;
+  for (std::size_t i = 0; i < grads[0].size(); ++i) {
+    worst = std::max(worst, std::abs(grads[0][i] - grads[1][i]));
+    scale = std::max(scale, std::abs(grads[0][i]));
+  }
+  CHECK(scale > 0.0);
+  CHECK(worst < 1e-12 * scale);
+  CHECK(losses[1] == doctest::Approx(losses[0]).epsilon(1e-12));
+}
+}  // namespace
+
+TEST_CASE("transformer policy: two threads (groups split with a replica) give one thread's gradients") {
+  check_two_threads_are_exact<TinyConfig<Decoding::Sequence, GoalMixing::Gated, true>>();
+  check_two_threads_are_exact<TinyConfig<Decoding::Full, GoalMixing::Base, true>>();
+  check_two_threads_are_exact<TinyConfig<Decoding::Constrained, GoalMixing::Film, false>>();
 }
 
 namespace {

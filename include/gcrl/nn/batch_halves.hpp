@@ -18,6 +18,20 @@
 
 namespace gcrl::nn {
 
+// into.grads() += from.grads(), the two halves of the buffer on the pool's two threads (each
+// core sums the half it will read next). The arenas have the same layout.
+template <class S>
+void add_gradients(ParameterArena<S>& into, const ParameterArena<S>& from) {
+  auto sum = [&](int part, int parts) noexcept {
+    const auto grads = into.grads();
+    const auto other = from.grads();
+    const std::size_t begin = grads.size() * std::size_t(part) / std::size_t(parts);
+    const std::size_t end = grads.size() * std::size_t(part + 1) / std::size_t(parts);
+    for (std::size_t i = begin; i < end; ++i) grads[i] += other[i];
+  };
+  parallel_for(2, sum);
+}
+
 template <class S, class Model>
 class BatchHalves {
  public:
@@ -47,14 +61,7 @@ class BatchHalves {
       half(part, part == 0 ? model : replica_);
     };
     parallel_for(2, pass);
-    auto reduce = [&](int part, int parts) noexcept {
-      const auto grads = shared.grads();
-      const auto replica = arena_.grads();
-      const std::size_t begin = grads.size() * std::size_t(part) / std::size_t(parts);
-      const std::size_t end = grads.size() * std::size_t(part + 1) / std::size_t(parts);
-      for (std::size_t i = begin; i < end; ++i) grads[i] += replica[i];
-    };
-    parallel_for(2, reduce);
+    add_gradients(shared, arena_);
   }
 
  private:

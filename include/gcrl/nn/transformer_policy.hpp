@@ -25,6 +25,12 @@
 // oldest drops out) and costs one forward pass over a fixed-size window, so it allocates
 // nothing after the first step.
 //
+// Training sorts the batch by visible length into groups (of 32 by default), each run only as
+// long as its longest sequence. With two threads the groups alternate between the policy and
+// a replica over the same weights (its own gradients and dropout streams), and the replica's
+// gradients are summed in once: a two-thread run repeats itself exactly, but differs from a
+// one-thread run in its dropout draws and rounding.
+//
 // Tensors: goal_mlp.{0,2,4}, state_embedding, positions (Learned), fusion.* (goal_fusion.hpp's
 // names), transformer.encoder.*, transformer.decoder.* (torch's nn.Transformer names),
 // query (Sequence: the decoder query; Full: the action token), action_offsets (Full),
@@ -32,9 +38,11 @@
 #pragma once
 
 #include <algorithm>
+#include <memory>
 #include <span>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "gcrl/core/action_mode.hpp"
@@ -45,6 +53,7 @@
 #include "gcrl/core/random.hpp"
 #include "gcrl/core/tensor.hpp"
 #include "gcrl/nn/attention_mask.hpp"
+#include "gcrl/nn/batch_halves.hpp"
 #include "gcrl/nn/concat_fusion.hpp"
 #include "gcrl/nn/decoder_stack.hpp"
 #include "gcrl/nn/embedding.hpp"
@@ -178,8 +187,15 @@ class TransformerPolicy {
   static constexpr int default_group_size = 32;
   void set_group_size(int size) { group_size_ = std::max(1, size); }
 
-  explicit TransformerPolicy(Rng& rng)
-      : arena_(arena_size),
+  explicit TransformerPolicy(Rng& rng) : TransformerPolicy(ParameterArena<S>(arena_size), rng, true) {}
+  TransformerPolicy(const TransformerPolicy&) = delete;
+  TransformerPolicy& operator=(const TransformerPolicy&) = delete;
+
+ private:
+  // On `arena` (moved in: the layers then point into the member); `initialise` draws the
+  // weights, which a replica over shared weights must not.
+  TransformerPolicy(ParameterArena<S> arena, Rng& rng, bool initialise)
+      : arena_(std::move(arena)),
         goal_mlp(arena_, "goal_mlp"),
         state_embedding(arena_, "state_embedding"),
         positions(arena_, "positions"),
@@ -190,6 +206,7 @@ class TransformerPolicy {
         action_offsets(arena_, "action_offsets"),
         action_head(arena_, "action_head"),
         expander(arena_, "expander") {
+    if (!initialise) return;
     goal_mlp.init_default(rng);
     state_embedding.init_default(rng);
     positions.init_default(rng);
@@ -201,9 +218,8 @@ class TransformerPolicy {
     action_head.init_default(rng);
     expander.init_default(rng);
   }
-  TransformerPolicy(const TransformerPolicy&) = delete;
-  TransformerPolicy& operator=(const TransformerPolicy&) = delete;
 
+ public:
   ParameterArena<S>& parameters() { return arena_; }
   const ParameterArena<S>& parameters() const { return arena_; }
 
@@ -253,10 +269,9 @@ class TransformerPolicy {
       goal.input.row(i).template tail<goal_dim>() = batch.goals.row(b);
     }
     const auto& goal_tokens = goal_mlp.forward(goal.input, goal.mlp);
-    auto& loss = loss_;
-    loss.targets.clear();
-    int decoded = 0;
-    for (int group = 0; group < groups; ++group) {
+    // Group `group`'s sequences into its workspace, and its forward through `model` (this
+    // policy, or with two threads for every other group, the replica).
+    auto forward_group = [&](TransformerPolicy& model, int group) {
       auto& ws = train_[std::size_t(group)];
       const int first = group * group_size_, count = std::min(group_size_, size - first);
       begin(ws, count, visible_[std::size_t(order_[std::size_t(first)])]);
@@ -273,8 +288,27 @@ class TransformerPolicy {
           place_sequence(ws, i, batch.trajectories, b * batch.horizon, k + 1, full ? g - k : 1, targets);
         }
       }
-      forward(ws);
+      model.forward(ws);
+    };
+    const bool two_threads = pool_threads() >= 2 && groups >= 2;
+    if (two_threads) {
+      prepare_replica();
+      auto part = [&](int p, int parts) noexcept {
+        if (p == 1) replica_->arena_.zero_grad();  // on the core that fills it
+        for (int group = p; group < groups; group += parts) forward_group(p == 0 ? *this : *replica_, group);
+      };
+      parallel_for(2, part);
+    } else {
+      for (int group = 0; group < groups; ++group) forward_group(*this, group);
+    }
+    auto& loss = loss_;
+    loss.targets.clear();
+    int decoded = 0;
+    group_rows_.resize(std::size_t(groups));
+    for (int group = 0; group < groups; ++group) {
+      const auto& ws = train_[std::size_t(group)];
       loss.targets.insert(loss.targets.end(), ws.targets.begin(), ws.targets.end());
+      group_rows_[std::size_t(group)] = decoded;
       decoded += int(ws.decoded.rows());
     }
     loss.decoded.resize(decoded, d_model);
@@ -285,12 +319,20 @@ class TransformerPolicy {
     }
     const S value = loss_and_gradient(loss);
     goal.d_goal_token.resize(size, d_model);
-    for (int group = 0, row = 0; group < groups; ++group) {
+    auto backward_group = [&](TransformerPolicy& model, int group) {
       auto& ws = train_[std::size_t(group)];
-      ws.d_decoded = loss.d_decoded.middleRows(row, ws.decoded.rows());
-      row += int(ws.decoded.rows());
-      backward(ws);
+      ws.d_decoded = loss.d_decoded.middleRows(group_rows_[std::size_t(group)], ws.decoded.rows());
+      model.backward(ws);
       goal.d_goal_token.middleRows(group * group_size_, ws.batch) = ws.d_goal_token;
+    };
+    if (two_threads) {
+      auto part = [&](int p, int parts) noexcept {
+        for (int group = p; group < groups; group += parts) backward_group(p == 0 ? *this : *replica_, group);
+      };
+      parallel_for(2, part);
+      add_gradients(arena_, replica_->arena_);
+    } else {
+      for (int group = 0; group < groups; ++group) backward_group(*this, group);
     }
     goal_mlp.backward(goal.input, goal.d_goal_token, goal.mlp, nullptr);
     return value;
@@ -363,6 +405,23 @@ class TransformerPolicy {
       return Fusion(arena, "fusion", Blocks::dropout, rng.split());
     else
       return Fusion(arena, "fusion");
+  }
+
+  // Two threads: the length groups alternate between this policy and a replica over the same
+  // weights (batch_halves.hpp's scheme), which has gradients and dropout streams of its own.
+  // Its streams are drawn afresh from this policy's at every step, so a checkpoint of this
+  // policy's streams resumes a two-thread run exactly. Built at the first two-thread step.
+  void prepare_replica() {
+    if (!replica_) {
+      Rng unused(0);  // the streams it seeds are replaced below
+      replica_.reset(new TransformerPolicy(ParameterArena<S>(arena_, typename ParameterArena<S>::SharedValues{}),
+                                           unused, false));
+      for_each_rng([&](Rng& stream) { replica_streams_.push_back({&stream, nullptr}); });
+      std::size_t i = 0;
+      replica_->for_each_rng([&](Rng& stream) { replica_streams_[i++].second = &stream; });
+    }
+    for (auto& [own, replica] : replica_streams_) *replica = own->split();
+    replica_->set_training(true);
   }
 
   // Sizes the workspace for `batch` sequences of `slots` and clears the per-sequence lists.
@@ -481,7 +540,10 @@ class TransformerPolicy {
   GoalWorkspace train_goal_;
   LossWorkspace loss_;
   std::vector<int> order_, visible_;
+  std::vector<int> group_rows_;  // each group's first row in the loss workspace
   int group_size_ = default_group_size;
+  std::unique_ptr<TransformerPolicy> replica_;
+  std::vector<std::pair<Rng*, Rng*>> replica_streams_;  // (this policy's, the replica's)
   Workspace act_;
   GoalWorkspace act_goal_;
   Rows<S, obs_dim> history_;
