@@ -17,8 +17,7 @@ namespace gcrl::algo {
 class StatusLine {
  public:
   explicit StatusLine(std::FILE* out = stderr, double seconds_between_draws = 0.25)
-      : out_(out), interval_(isatty(fileno(out)) != 0 ? seconds_between_draws : 10.0),
-        interactive_(isatty(fileno(out)) != 0) {}
+      : out_(out), interactive_(isatty(fileno(out)) != 0), interval_(interactive_ ? seconds_between_draws : 10.0) {}
 
   // Whether to draw now: the first and the final draw always, the others once per interval.
   bool due(bool final) {
@@ -60,8 +59,8 @@ class StatusLine {
 
  private:
   std::FILE* out_;
-  double interval_;
   bool interactive_;
+  double interval_;
   bool drawn_ = false;
   bool mid_line_ = false;  // the cursor sits at the end of a line drawn in place
   std::chrono::steady_clock::time_point last_draw_{};

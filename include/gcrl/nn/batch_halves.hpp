@@ -44,7 +44,6 @@ class BatchHalves {
   BatchHalves(const BatchHalves&) = delete;
   BatchHalves& operator=(const BatchHalves&) = delete;
 
-  Model& replica() { return replica_; }
   ParameterArena<S>& replica_parameters() { return arena_; }
 
   // Rows [first, first + count) of a batch of `size` rows for half `part` (0 or 1).
