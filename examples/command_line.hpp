@@ -15,7 +15,8 @@
 #include <utility>
 #include <vector>
 
-#include "run_files.hpp"
+#include "gcrl/core/whole_file.hpp"
+#include "peak_memory.hpp"
 
 namespace examples {
 
@@ -130,7 +131,7 @@ struct CommandLine {
   void save(const std::filesystem::path& path) const {
     std::string text;
     for (const auto& [name, value] : values) text += name + ' ' + value + '\n';
-    write_file_atomically(path, text);
+    gcrl::replace_file_with_text(path, text);
   }
 };
 

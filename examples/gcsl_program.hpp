@@ -69,7 +69,7 @@ inline void write_summary(const std::filesystem::path& path, const gcrl::algo::T
                 summary.wall_seconds, summary.train_steps_per_second, summary.env_steps_per_second,
                 options.values.at("threads").c_str(), options.values.at("collection").c_str(),
                 resumed ? "true" : "false", examples::peak_rss_mb());
-  examples::write_file_atomically(path, buffer);
+  gcrl::replace_file_with_text(path, buffer);
 }
 
 template <class Env, class Policy>

@@ -103,7 +103,7 @@ void write_summary(const std::filesystem::path& path, const CommandLine& options
                 options.values.at("value-clip").c_str(), options.values.at("reward-scale").c_str(),
                 options.values.at("behaviour").c_str(), models.agent_success, models.dynamics_step_rms,
                 models.no_motion_rms);
-  examples::write_file_atomically(path, buffer);
+  gcrl::replace_file_with_text(path, buffer);
 }
 
 // What both environments' runs read from the command line.

@@ -352,7 +352,7 @@ int run(const CommandLine& cli) {
            << "}";
     }
     json << "\n  }\n}\n";
-    examples::write_file_atomically(json_path, json.str());
+    gcrl::replace_file_with_text(json_path, json.str());
   }
   std::printf("random %.1f, expert %.1f, medium (step %lld) %.1f; datasets in %s\n", random.mean_return,
               expert_result.mean_return, static_cast<long long>(medium->step), medium_result.mean_return, out.c_str());

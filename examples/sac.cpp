@@ -62,7 +62,7 @@ void write_summary(const std::filesystem::path& path, const CommandLine& cli, co
                 settings.config.batch_size, cli.text("threads").c_str(), outcome.result.wall_seconds,
                 outcome.result.updates_per_second, outcome.env_steps_per_second,
                 settings.resuming ? "true" : "false", examples::peak_rss_mb());
-  examples::write_file_atomically(path, buffer);
+  gcrl::replace_file_with_text(path, buffer);
 }
 
 template <class Env>

@@ -8,6 +8,8 @@
 #include "gcrl/core/parameter_arena.hpp"
 #include "gcrl/core/random.hpp"
 #include "gcrl/core/tensor.hpp"
+#include "gcrl/core/whole_file.hpp"
+#include "../file_helpers.hpp"
 
 using namespace gcrl;
 
@@ -100,4 +102,25 @@ TEST_CASE("parameter arena replica: the shared values, gradients of its own, the
 TEST_CASE("Rows falls back to column-major for one column") {
   CHECK(Rows<float, 4>::IsRowMajor);
   CHECK_FALSE(Rows<float, 1>::IsRowMajor);
+}
+
+TEST_CASE("whole files: a finished write replaces the file; a failed one keeps the old file and no temporary") {
+  const auto path = gcrl::testing::temp_file("gcrl_test_core", "whole.txt");
+  gcrl::replace_file_with_text(path, "first");
+  gcrl::replace_file_with_text(path, "second");
+  CHECK(gcrl::testing::read_bytes(path) == "second");
+
+  const auto message = gcrl::testing::error_of([&] {
+    gcrl::replace_file_by_stream(path, [](std::ostream& out) {
+      out << "half of a third";
+      throw gcrl::Error("interrupted");
+    });
+  });
+  CHECK(message == "gcrl: interrupted");
+  CHECK(gcrl::testing::read_bytes(path) == "second");
+  CHECK_FALSE(std::filesystem::exists(path.string() + ".tmp"));
+
+  const auto missing_folder = path.parent_path() / "no_such_folder" / "file.txt";
+  CHECK(gcrl::testing::error_of([&] { gcrl::replace_file_with_text(missing_folder, "x"); })
+            .find("cannot open") != std::string::npos);
 }

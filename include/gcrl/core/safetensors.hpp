@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "gcrl/core/error.hpp"
+#include "gcrl/core/whole_file.hpp"
 
 namespace gcrl {
 
@@ -204,8 +205,8 @@ inline DType parse_dtype(const std::string& name, HeaderParser& parser) {
 
 }  // namespace detail
 
-// Collects tensors and metadata, then writes them in one go. save() writes to a temporary
-// file and renames it into place, so an interrupted write never leaves a half-written file.
+// Collects tensors and metadata, then writes them in one go. save() writes the file whole or
+// not at all (core/whole_file.hpp).
 class SafetensorsWriter {
  public:
   // Any contiguous range of a supported scalar type (a vector, a span, an Eigen map's span).
@@ -256,20 +257,12 @@ class SafetensorsWriter {
     header += '}';
     while (header.size() % 8 != 0) header += ' ';  // keeps the tensor data 8-byte aligned
 
-    const std::filesystem::path temporary = path.string() + ".tmp";
-    {
-      std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
-      if (!out) throw Error("cannot open '" + temporary.string() + "' for writing");
+    replace_file_by_stream(path, [&](std::ostream& out) {
       const std::uint64_t header_size = header.size();
       out.write(reinterpret_cast<const char*>(&header_size), sizeof header_size);
       out.write(header.data(), std::streamsize(header.size()));
       for (const auto& entry : entries_) out.write(entry.bytes.data(), std::streamsize(entry.bytes.size()));
-      out.flush();
-      if (!out) throw Error("failed writing '" + temporary.string() + "'");
-    }
-    std::error_code error;
-    std::filesystem::rename(temporary, path, error);
-    if (error) throw Error("cannot rename '" + temporary.string() + "' to '" + path.string() + "': " + error.message());
+    });
   }
 
  private:

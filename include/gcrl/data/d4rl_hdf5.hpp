@@ -6,7 +6,7 @@
 //     observations, actions, next_observations, rewards (N,) as float32 (float64 on request),
 //     terminals and timeouts as h5py stores numpy bool (an enum over int8, FALSE=0, TRUE=1),
 //     infos/qpos, infos/qvel, metadata/<key> scalars; every array chunked and gzip-compressed.
-//     The file appears complete or not at all (written to path.tmp, then renamed).
+//     The file appears complete or not at all (core/whole_file.hpp).
 //   read_d4rl_hdf5<S>(path)                     accepts what D4RL files contain: float32 or
 //     float64 arrays (medium-replay is float64), rewards (N,) or (N, 1), flags as h5py bool
 //     or any integer type holding 0/1, next_observations and infos/ optional; other keys
@@ -43,6 +43,7 @@
 #include <vector>
 
 #include "gcrl/core/error.hpp"
+#include "gcrl/core/whole_file.hpp"
 #include "gcrl/data/offline_dataset.hpp"
 
 namespace gcrl::data {
@@ -559,8 +560,7 @@ void write_d4rl_hdf5(const std::filesystem::path& path, const OfflineDataset<S>&
     if (!hdf5::valid_metadata_key(key)) throw Error(where + "invalid metadata key \"" + key + "\"");
   const hdf5::ErrorPrintingOff quiet;
   if (H5Zfilter_avail(H5Z_FILTER_DEFLATE) <= 0) throw Error(where + "this HDF5 library has no gzip filter");
-  const std::filesystem::path temporary = path.string() + ".tmp";
-  try {
+  replace_file(path, [&](const std::filesystem::path& temporary) {
     hdf5::Handle file(H5Fcreate(temporary.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose,
                       where + "cannot create " + temporary.string());
     {
@@ -578,14 +578,7 @@ void write_d4rl_hdf5(const std::filesystem::path& path, const OfflineDataset<S>&
       for (const auto& [key, value] : metadata) writer.metadata(key, value);
     }
     file.close(where + "cannot finish writing " + temporary.string());
-    std::error_code ec;
-    std::filesystem::rename(temporary, path, ec);
-    if (ec) throw Error(where + "cannot rename " + temporary.string() + " to it: " + ec.message());
-  } catch (...) {
-    std::error_code ignored;
-    std::filesystem::remove(temporary, ignored);
-    throw;
-  }
+  });
 }
 
 template <class S = float>
