@@ -153,6 +153,31 @@ TEST_CASE("gemm: products with 1 to 4 rows (the batch-1 kernels) or 1 to 4 colum
   }
 }
 
+TEST_CASE("gemm: narrow products (d_model 8-32 layers): short inputs, and small weight gradients over many rows") {
+  std::mt19937 rng(8765);
+  for (Trans ta : both) {
+    for (Trans tb : both) {
+      // x·W with at most 16 outputs and 64 inputs, both sides of each bound.
+      for (int m : {8, 9, 15, 32, 100}) {
+        for (int n : {5, 8, 9, 16, 17}) {
+          for (int k : {1, 8, 24, 64, 65}) run_and_check(ta, tb, m, n, k, (m + n + k) % 3 * 2, 1.0f, 0.0f, rng);
+        }
+      }
+      // dYᵀ·X with up to 32 × 32 results over many rows, as is and transposed (n < m).
+      for (int m : {5, 8, 13, 24, 32, 33}) {
+        for (int n : {5, 8, 17, 24, 32, 33}) run_and_check(ta, tb, m, n, 1568, (m + n) % 3, 1.0f, 0.0f, rng);
+      }
+      for (float beta : {1.0f, -0.75f}) {
+        run_and_check(ta, tb, 100, 8, 24, 1, -1.5f, beta, rng);
+        run_and_check(ta, tb, 24, 8, 300, 2, 0.5f, beta, rng);
+        run_and_check(ta, tb, 8, 24, 300, 3, 2.0f, beta, rng);
+      }
+      run_and_check(ta, tb, 24, 8, 70, 2, 1.0f, 0.0f, rng, true);  // beta == 0 overwrites NaN
+      run_and_check(ta, tb, 40, 16, 8, 2, 1.0f, 0.0f, rng, true);
+    }
+  }
+}
+
 TEST_CASE("gemm: alpha, beta, padded leading dimensions") {
   std::mt19937 rng(99);
   for (Trans ta : both) {

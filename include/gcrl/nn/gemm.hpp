@@ -524,9 +524,10 @@ void dot_kernel(int k, const float* a, Index lda, const float* w, Index ldw, int
   store_rows<M, R>(_mm512_mul_ps(reduce16(acc), _mm512_set1_ps(alpha)), rows, c, ldc, beta);
 }
 
-// op(B) = B (k×n, rows contiguous): C[0:M, 0:cols] = alpha·A·B[:, 0:cols] + beta·C with
-// cols ≤ NV·16, one broadcast element of A times NV vectors of a row of B per step.
-template <int M, int NV>
+// op(B) = B (k×n, rows contiguous): C[0:M, 0:cols] = alpha·op(A)·B[:, 0:cols] + beta·C with
+// cols ≤ NV·16, one broadcast element of op(A) times NV vectors of a row of B per step.
+// op(A)(i, p) is a[i·lda + p], or with ATransposed (A stored k×m) a[p·lda + i].
+template <int M, int NV, bool ATransposed = false>
 void axpy_kernel(int k, const float* a, Index lda, const float* b, Index ldb, int cols, float* c, Index ldc,
                  float alpha, float beta) noexcept {
   __mmask16 mask[NV];
@@ -544,7 +545,7 @@ void axpy_kernel(int k, const float* a, Index lda, const float* b, Index ldb, in
     for (int v = 0; v < NV; ++v) bv[v] = _mm512_maskz_loadu_ps(mask[v], b + p * ldb + v * lanes);
 #pragma GCC unroll 16
     for (int i = 0; i < M; ++i) {
-      const __m512 av = _mm512_set1_ps(a[i * lda + p]);
+      const __m512 av = _mm512_set1_ps(ATransposed ? a[p * lda + i] : a[i * lda + p]);
 #pragma GCC unroll 16
       for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(av, bv[v], acc[i][v]);
     }
@@ -640,9 +641,81 @@ inline bool gemm_few_rows_or_columns(Trans ta, Trans tb, int m, int n, int k, fl
   return true;
 }
 
+// ---- Narrow products (d_model 8–32 layers) --------------------------------------------
+// A layer of 8–32 features makes products with few outputs and inputs (x·Wᵀ, the input
+// gradient) and weight gradients dYᵀ·X with a few-row, few-column result summed over all
+// tokens. Packing (a copy of X or dY as large as the product's input) and the 6×64 tile's
+// unused columns then cost several times the arithmetic (5–18 flops per cycle measured), so
+// these read B's rows in place and broadcast op(A) into 8-row × (1 or 2)-vector register
+// tiles (axpy_kernel).
+
+// C = alpha·op(A)·B + beta·C, B (k×n) read in place: rows of C in blocks of 8, columns in
+// blocks of 32.
+template <bool ATransposed>
+void broadcast_product(int m, int n, int k, float alpha, const float* a, Index lda, const float* b, Index ldb,
+                       float beta, float* c, Index ldc) noexcept {
+  using Kernel = void (*)(int, const float*, Index, const float*, Index, int, float*, Index, float, float) noexcept;
+  constexpr Kernel one[8] = {axpy_kernel<1, 1, ATransposed>, axpy_kernel<2, 1, ATransposed>, axpy_kernel<3, 1, ATransposed>,
+                             axpy_kernel<4, 1, ATransposed>, axpy_kernel<5, 1, ATransposed>, axpy_kernel<6, 1, ATransposed>,
+                             axpy_kernel<7, 1, ATransposed>, axpy_kernel<8, 1, ATransposed>};
+  constexpr Kernel two[8] = {axpy_kernel<1, 2, ATransposed>, axpy_kernel<2, 2, ATransposed>, axpy_kernel<3, 2, ATransposed>,
+                             axpy_kernel<4, 2, ATransposed>, axpy_kernel<5, 2, ATransposed>, axpy_kernel<6, 2, ATransposed>,
+                             axpy_kernel<7, 2, ATransposed>, axpy_kernel<8, 2, ATransposed>};
+  for (int j = 0; j < n; j += 2 * lanes) {
+    const int cols = std::min(2 * lanes, n - j);
+    const Kernel* kernels = cols <= lanes ? one : two;
+    for (int i = 0; i < m; i += 8) {
+      const int rows = std::min(8, m - i);
+      const float* a_rows = ATransposed ? a + i : a + Index(i) * lda;
+      kernels[rows - 1](k, a_rows, lda, b + j, ldb, cols, c + Index(i) * ldc + j, ldc, alpha, beta);
+    }
+  }
+}
+
+// Where the broadcast tiles measured faster inside a d_model-8 training step (per-shape
+// cycle counts, bench_transformer_policy): x·W with 8–16 outputs (1.4–5×; with 17–32 outputs
+// the packed path stayed ahead by 5–35%), and weight gradients of at most 32 × 32 (1.3–3×;
+// 8 × 300 over 256 rows was 1.9× faster alone but 30% slower in the step, so wider ones pack).
+inline constexpr int narrow_max_n = lanes;             // op(A) = A
+inline constexpr int narrow_max_k = 64;                // op(A) = A: Wᵀ is copied (k·n ≤ 1024 floats)
+inline constexpr int narrow_gradient_max = 2 * lanes;  // op(A) = Aᵀ: m, n ≤ this
+
+// The narrow products above; false for other shapes.
+inline bool gemm_narrow(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a, Index lda,
+                        const float* b, Index ldb, float beta, float* c, Index ldc) {
+  if (ta == Trans::No) {
+    if (n > narrow_max_n || k > narrow_max_k || m < 8) return false;
+    if (tb == Trans::Yes) {  // Wᵀ (W stored n×k) copied k×n, rows contiguous
+      float* const wt = thread_workspace().get(std::size_t(k) * n);
+      for (int j = 0; j < n; ++j)
+        for (int p = 0; p < k; ++p) wt[Index(p) * n + j] = b[Index(j) * ldb + p];
+      b = wt;
+      ldb = n;
+    }
+    broadcast_product<false>(m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    return true;
+  }
+  if (tb == Trans::Yes) return false;
+  // op(A) = Aᵀ (A stored k×m), B stored k×n: both read row by row along k.
+  if (m > narrow_gradient_max || n > narrow_gradient_max) return false;
+  if (n >= m) {
+    broadcast_product<true>(m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    return true;
+  }
+  // Fewer columns than rows: Cᵀ = Bᵀ·A fills the vectors along m, then is added into C.
+  float* const ct = thread_workspace().get(std::size_t(n) * m);
+  broadcast_product<true>(n, m, k, alpha, b, ldb, a, lda, 0.0f, ct, m);
+  for (Index i = 0; i < m; ++i) {
+    float* row = c + i * ldc;
+    for (int j = 0; j < n; ++j) row[j] = (beta == 0.0f ? 0.0f : beta * row[j]) + ct[Index(j) * m + i];
+  }
+  return true;
+}
+
 inline void gemm_serial_dispatch(Trans ta, Trans tb, int m, int n, int k, float alpha, const float* a,
                                  Index lda, const float* b, Index ldb, float beta, float* c, Index ldc) {
   if (gemm_few_rows_or_columns(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc)) return;
+  if (gemm_narrow(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc)) return;
   // A 6×64 tile keeps 24 accumulators busy when 16 < n (few rows, as in the 9×400 weight
   // gradient of an output layer, still make 6+3-row tiles of 64 columns). A product with
   // few columns is computed as Cᵀ = op(B)ᵀ·op(A)ᵀ (its tile transposed on the way out), so
