@@ -27,8 +27,8 @@
 //
 // Training sorts the batch by visible length into groups (of 32 by default), each run only as
 // long as its longest sequence. With two threads the groups alternate between the policy and
-// a replica over the same weights (its own gradients and dropout streams), and the replica's
-// gradients are summed in once: a two-thread run repeats itself exactly, but differs from a
+// a replica over the same weights (its own gradients and dropout streams), each running MLP_g
+// for its own groups, and the replica's gradients are summed in once: a two-thread run repeats itself exactly, but differs from a
 // one-thread run in its dropout draws and rounding.
 //
 // Tensors: goal_mlp.{0,2,4}, state_embedding, positions (Learned), fusion.* (goal_fusion.hpp's
@@ -162,9 +162,10 @@ class TransformerPolicy {
     Rows<S, d_model> d_decoded, d_queries, d_memory, d_embedded, d_goal_token, d_goal_fusion;
   };
 
-  // MLP_g over a whole batch (one product for all groups: its 400 × 300 weights dominate).
+  // MLP_g over a whole batch, or with two threads over one part's groups (one product for
+  // many groups: its 400 × 300 weights dominate).
   struct GoalWorkspace {
-    Rows<S, obs_dim + goal_dim> input;          // B × (obs + goal), in the groups' order
+    Rows<S, obs_dim + goal_dim> input;          // (obs + goal) per row: its groups' rows, in order
     typename GoalMlp::Workspace mlp;
     Rows<S, d_model> d_goal_token;              // B × D
   };
@@ -261,21 +262,20 @@ class TransformerPolicy {
     if (int(train_.size()) < groups) train_.resize(std::size_t(groups));
 
     set_training(true);
-    auto& goal = train_goal_;
-    goal.input.resize(size, obs_dim + goal_dim);
-    for (int i = 0; i < size; ++i) {
-      const int b = order_[std::size_t(i)];
-      goal.input.row(i).template head<obs_dim>() = batch.observations.row(b);
-      goal.input.row(i).template tail<goal_dim>() = batch.goals.row(b);
-    }
-    const auto& goal_tokens = goal_mlp.forward(goal.input, goal.mlp);
-    // Group `group`'s sequences into its workspace, and its forward through `model` (this
-    // policy, or with two threads for every other group, the replica).
-    auto forward_group = [&](TransformerPolicy& model, int group) {
+    // With two threads the groups alternate between this policy (part 0, on the caller) and
+    // the replica (part 1, on the worker), and each part runs MLP_g over its own groups' rows,
+    // so a group's activations stay on one core.
+    const bool two_threads = pool_threads() >= 2 && groups >= 2;
+    const int parts = two_threads ? 2 : 1;
+    if (two_threads) prepare_replica();
+    auto model_of = [&](int part) -> TransformerPolicy& { return part == 0 ? *this : *replica_; };
+    auto group_count = [&](int group) { return std::min(group_size_, size - group * group_size_); };
+    // Group `group`'s sequences into its workspace, and its forward through `model`.
+    auto forward_group = [&](TransformerPolicy& model, int group, const auto& goal_tokens) {
       auto& ws = train_[std::size_t(group)];
-      const int first = group * group_size_, count = std::min(group_size_, size - first);
+      const int first = group * group_size_, count = group_count(group);
       begin(ws, count, visible_[std::size_t(order_[std::size_t(first)])]);
-      ws.goal_token = goal_tokens.middleRows(first, count);
+      ws.goal_token = goal_tokens;
       for (int i = 0; i < count; ++i) {
         const int b = order_[std::size_t(first + i)];
         if constexpr (constrained) {
@@ -290,16 +290,33 @@ class TransformerPolicy {
       }
       model.forward(ws);
     };
-    const bool two_threads = pool_threads() >= 2 && groups >= 2;
+    auto forward_part = [&](int part) {
+      TransformerPolicy& model = model_of(part);
+      auto& goal = model.train_goal_;
+      int rows = 0;
+      for (int group = part; group < groups; group += parts) rows += group_count(group);
+      goal.input.resize(rows, obs_dim + goal_dim);
+      for (int group = part, row = 0; group < groups; group += parts) {
+        for (int i = 0; i < group_count(group); ++i, ++row) {
+          const int b = order_[std::size_t(group * group_size_ + i)];
+          goal.input.row(row).template head<obs_dim>() = batch.observations.row(b);
+          goal.input.row(row).template tail<goal_dim>() = batch.goals.row(b);
+        }
+      }
+      const auto& goal_tokens = model.goal_mlp.forward(goal.input, goal.mlp);
+      for (int group = part, row = 0; group < groups; group += parts) {
+        forward_group(model, group, goal_tokens.middleRows(row, group_count(group)));
+        row += group_count(group);
+      }
+    };
     if (two_threads) {
-      prepare_replica();
-      auto part = [&](int p, int parts) noexcept {
-        if (p == 1) replica_->arena_.zero_grad();  // on the core that fills it
-        for (int group = p; group < groups; group += parts) forward_group(p == 0 ? *this : *replica_, group);
+      auto on_core = [&](int part, int) noexcept {
+        if (part == 1) replica_->arena_.zero_grad();  // on the core that fills it
+        forward_part(part);
       };
-      parallel_for(2, part);
+      parallel_for(2, on_core);
     } else {
-      for (int group = 0; group < groups; ++group) forward_group(*this, group);
+      forward_part(0);
     }
     auto& loss = loss_;
     loss.targets.clear();
@@ -318,23 +335,26 @@ class TransformerPolicy {
       row += int(part.rows());
     }
     const S value = loss_and_gradient(loss);
-    goal.d_goal_token.resize(size, d_model);
-    auto backward_group = [&](TransformerPolicy& model, int group) {
-      auto& ws = train_[std::size_t(group)];
-      ws.d_decoded = loss.d_decoded.middleRows(group_rows_[std::size_t(group)], ws.decoded.rows());
-      model.backward(ws);
-      goal.d_goal_token.middleRows(group * group_size_, ws.batch) = ws.d_goal_token;
+    auto backward_part = [&](int part) {
+      TransformerPolicy& model = model_of(part);
+      auto& goal = model.train_goal_;
+      goal.d_goal_token.resize(goal.input.rows(), d_model);
+      for (int group = part, row = 0; group < groups; group += parts) {
+        auto& ws = train_[std::size_t(group)];
+        ws.d_decoded = loss.d_decoded.middleRows(group_rows_[std::size_t(group)], ws.decoded.rows());
+        model.backward(ws);
+        goal.d_goal_token.middleRows(row, ws.batch) = ws.d_goal_token;
+        row += ws.batch;
+      }
+      model.goal_mlp.backward(goal.input, goal.d_goal_token, goal.mlp, nullptr);
     };
     if (two_threads) {
-      auto part = [&](int p, int parts) noexcept {
-        for (int group = p; group < groups; group += parts) backward_group(p == 0 ? *this : *replica_, group);
-      };
-      parallel_for(2, part);
+      auto on_core = [&](int part, int) noexcept { backward_part(part); };
+      parallel_for(2, on_core);
       add_gradients(arena_, replica_->arena_);
     } else {
-      for (int group = 0; group < groups; ++group) backward_group(*this, group);
+      backward_part(0);
     }
-    goal_mlp.backward(goal.input, goal.d_goal_token, goal.mlp, nullptr);
     return value;
   }
 
