@@ -16,6 +16,8 @@
 #include <benchmark/benchmark.h>
 
 #include <array>
+#include <cassert>
+#include <cstddef>
 #include <cstdint>
 #include <optional>
 #include <vector>
@@ -40,6 +42,20 @@ constexpr int pool = 16;  // distinct batches, cycled, as torch_bench does
 template <int D>
 void fill_normal(Rows<S, D>& m, Rng& rng) {
   for (Eigen::Index i = 0; i < m.size(); ++i) m.data()[i] = S(rng.normal());
+}
+
+// Half `part` (0 or 1) of a batch of 2·half sequences stored `per` rows (or entries) each: the
+// halves are equal (the workloads' batches are even), so each half's mean loss weighs 0.5.
+template <class Matrix>
+Matrix half_rows(const Matrix& m, int part, int half, int per = 1) {
+  assert(m.rows() == 2 * half * per);
+  return m.middleRows(Eigen::Index(part) * half * per, Eigen::Index(half) * per);
+}
+template <class T>
+std::vector<T> half_of(const std::vector<T>& v, int part, int half, int per = 1) {
+  assert(v.size() == std::size_t(2 * half * per));
+  const auto first = v.begin() + std::ptrdiff_t(part) * half * per;
+  return {first, first + std::ptrdiff_t(half) * per};
 }
 
 double block_forward_flops(double batch, double length, double d, double layers) {
@@ -107,13 +123,10 @@ struct GcslTransformer {
   };
   static std::array<Batch, 2> split(const Batch& batch) {
     const int half = int(batch.states.rows()) / 2;
-    std::array<Batch, 2> parts;
-    for (int p = 0; p < 2; ++p) {
-      parts[std::size_t(p)].states = batch.states.middleRows(p * half, half);
-      parts[std::size_t(p)].goals = batch.goals.middleRows(p * half, half);
-      parts[std::size_t(p)].actions.assign(batch.actions.begin() + p * half, batch.actions.begin() + (p + 1) * half);
-    }
-    return parts;
+    auto part = [&](int p) {
+      return Batch{half_rows(batch.states, p, half), half_rows(batch.goals, p, half), half_of(batch.actions, p, half)};
+    };
+    return {part(0), part(1)};
   }
   // Mean CE times `share`; the gradients accumulate in the arena.
   S step(const Batch& batch, S share = 1) {
@@ -209,17 +222,13 @@ struct DecisionTransformer {
     Rows<S, act_dim> targets;  // B·3K rows
   };
   static std::array<Batch, 2> split(const Batch& batch) {
-    const int half = int(batch.states.rows()) / context / 2 * context;  // whole sequences
-    std::array<Batch, 2> parts;
-    for (int p = 0; p < 2; ++p) {
-      auto& part = parts[std::size_t(p)];
-      part.states = batch.states.middleRows(p * half, half);
-      part.actions = batch.actions.middleRows(p * half, half);
-      part.returns = batch.returns.middleRows(p * half, half);
-      part.timesteps.assign(batch.timesteps.begin() + p * half, batch.timesteps.begin() + (p + 1) * half);
-      part.targets = batch.targets.middleRows(3 * p * half, 3 * half);
-    }
-    return parts;
+    const int half = int(batch.states.rows()) / context / 2;  // sequences
+    auto part = [&](int p) {
+      return Batch{half_rows(batch.states, p, half, context), half_rows(batch.actions, p, half, context),
+                   half_rows(batch.returns, p, half, context), half_of(batch.timesteps, p, half, context),
+                   half_rows(batch.targets, p, half, 3 * context)};
+    };
+    return {part(0), part(1)};
   }
   S step(const Batch& batch, S share = 1) {
     const int steps = int(batch.states.rows()), b = steps / context;
@@ -325,15 +334,11 @@ struct GcslEncoderDecoder {
   };
   static std::array<Batch, 2> split(const Batch& batch) {
     const int half = int(batch.goals.rows()) / 2;
-    std::array<Batch, 2> parts;
-    for (int p = 0; p < 2; ++p) {
-      auto& part = parts[std::size_t(p)];
-      part.states = batch.states.middleRows(p * half * states, half * states);
-      part.goals = batch.goals.middleRows(p * half, half);
-      part.padding.assign(batch.padding.begin() + p * half * length, batch.padding.begin() + (p + 1) * half * length);
-      part.actions.assign(batch.actions.begin() + p * half, batch.actions.begin() + (p + 1) * half);
-    }
-    return parts;
+    auto part = [&](int p) {
+      return Batch{half_rows(batch.states, p, half, states), half_rows(batch.goals, p, half),
+                   half_of(batch.padding, p, half, length), half_of(batch.actions, p, half)};
+    };
+    return {part(0), part(1)};
   }
   S step(const Batch& batch, S share = 1) {
     const int b = int(batch.goals.rows());
