@@ -32,6 +32,17 @@ void add_gradients(ParameterArena<S>& into, const ParameterArena<S>& from) {
   parallel_for(2, sum);
 }
 
+// pass(0) on the caller and pass(1) on the pool's worker, which first zeroes `replica`'s
+// gradients (on the core that fills them). pass must not throw.
+template <class S, class Pass>
+void on_two_cores(ParameterArena<S>& replica, Pass&& pass) {
+  auto run = [&](int part, int) noexcept {
+    if (part == 1) replica.zero_grad();
+    pass(part);
+  };
+  parallel_for(2, run);
+}
+
 template <class S, class Model>
 class BatchHalves {
  public:
@@ -55,11 +66,7 @@ class BatchHalves {
   // and accumulates its gradients as a one-thread pass would (into zeroed or running sums).
   template <class Half>
   void run(ParameterArena<S>& shared, Model& model, Half&& half) {
-    auto pass = [&](int part, int) noexcept {
-      if (part == 1) arena_.zero_grad();  // on the core that fills it
-      half(part, part == 0 ? model : replica_);
-    };
-    parallel_for(2, pass);
+    on_two_cores(arena_, [&](int part) noexcept { half(part, part == 0 ? model : replica_); });
     add_gradients(shared, arena_);
   }
 

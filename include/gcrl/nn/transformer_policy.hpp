@@ -310,11 +310,7 @@ class TransformerPolicy {
       }
     };
     if (two_threads) {
-      auto on_core = [&](int part, int) noexcept {
-        if (part == 1) replica_->arena_.zero_grad();  // on the core that fills it
-        forward_part(part);
-      };
-      parallel_for(2, on_core);
+      on_two_cores(replica_->arena_, [&](int part) noexcept { forward_part(part); });
     } else {
       forward_part(0);
     }
