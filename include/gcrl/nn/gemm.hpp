@@ -649,25 +649,28 @@ inline bool gemm_few_rows_or_columns(Trans ta, Trans tb, int m, int n, int k, fl
 // these read B's rows in place and broadcast op(A) into 8-row × (1 or 2)-vector register
 // tiles (axpy_kernel).
 
+using AxpyKernel = void (*)(int, const float*, Index, const float*, Index, int, float*, Index, float, float) noexcept;
+// axpy_kernel<rows, NV, ATransposed> for rows 1..8, at index rows − 1.
+template <int NV, bool ATransposed, std::size_t... Row>
+constexpr std::array<AxpyKernel, sizeof...(Row)> axpy_kernels(std::index_sequence<Row...>) {
+  return {axpy_kernel<int(Row) + 1, NV, ATransposed>...};
+}
+
 // C = alpha·op(A)·B + beta·C, B (k×n) read in place: rows of C in blocks of 8, columns in
-// blocks of 32.
+// blocks of 16 (op(A) = A: n ≤ 16) or 32 (op(A) = Aᵀ).
 template <bool ATransposed>
 void broadcast_product(int m, int n, int k, float alpha, const float* a, Index lda, const float* b, Index ldb,
                        float beta, float* c, Index ldc) noexcept {
-  using Kernel = void (*)(int, const float*, Index, const float*, Index, int, float*, Index, float, float) noexcept;
-  constexpr Kernel one[8] = {axpy_kernel<1, 1, ATransposed>, axpy_kernel<2, 1, ATransposed>, axpy_kernel<3, 1, ATransposed>,
-                             axpy_kernel<4, 1, ATransposed>, axpy_kernel<5, 1, ATransposed>, axpy_kernel<6, 1, ATransposed>,
-                             axpy_kernel<7, 1, ATransposed>, axpy_kernel<8, 1, ATransposed>};
-  constexpr Kernel two[8] = {axpy_kernel<1, 2, ATransposed>, axpy_kernel<2, 2, ATransposed>, axpy_kernel<3, 2, ATransposed>,
-                             axpy_kernel<4, 2, ATransposed>, axpy_kernel<5, 2, ATransposed>, axpy_kernel<6, 2, ATransposed>,
-                             axpy_kernel<7, 2, ATransposed>, axpy_kernel<8, 2, ATransposed>};
-  for (int j = 0; j < n; j += 2 * lanes) {
-    const int cols = std::min(2 * lanes, n - j);
-    const Kernel* kernels = cols <= lanes ? one : two;
+  constexpr int max_vectors = ATransposed ? 2 : 1;
+  static constexpr auto one = axpy_kernels<1, ATransposed>(std::make_index_sequence<8>{});
+  static constexpr auto two = axpy_kernels<max_vectors, ATransposed>(std::make_index_sequence<8>{});
+  for (int j = 0; j < n; j += max_vectors * lanes) {
+    const int cols = std::min(max_vectors * lanes, n - j);
+    const auto& kernels = cols <= lanes ? one : two;
     for (int i = 0; i < m; i += 8) {
       const int rows = std::min(8, m - i);
       const float* a_rows = ATransposed ? a + i : a + Index(i) * lda;
-      kernels[rows - 1](k, a_rows, lda, b + j, ldb, cols, c + Index(i) * ldc + j, ldc, alpha, beta);
+      kernels[std::size_t(rows - 1)](k, a_rows, lda, b + j, ldb, cols, c + Index(i) * ldc + j, ldc, alpha, beta);
     }
   }
 }
