@@ -244,6 +244,44 @@ TEST_CASE("positional encodings: none, sinusoidal (Vaswani et al.), learned; a c
   CHECK_THROWS_AS(sinusoidal.forward(too_long, 1), Error);
 }
 
+TEST_CASE("LayerNorm: float agrees with double on rows of 8, odd row counts and dx aliasing dy included") {
+  Rng rng(31);
+  for (int rows : {1, 2, 7, 64, 101}) {
+    ParameterArena<double> arena_d(LayerNorm<double, 8>::arena_size);
+    ParameterArena<float> arena_f(LayerNorm<float, 8>::arena_size);
+    LayerNorm<double, 8> norm_d(arena_d, "norm");
+    LayerNorm<float, 8> norm_f(arena_f, "norm");
+    for (int j = 0; j < 8; ++j) {
+      norm_d.weight[j] = 1.0 + 0.3 * rng.normal();
+      norm_d.bias[j] = 0.2 * rng.normal();
+      norm_f.weight[j] = float(norm_d.weight[j]);
+      norm_f.bias[j] = float(norm_d.bias[j]);
+    }
+    Rows<double, 8> x = random_rows<double, 8>(rows, rng) * 3.0, dy = random_rows<double, 8>(rows, rng);
+    x.col(2).array() += 5.0;  // a mean far from zero
+    Rows<float, 8> xf = x.cast<float>(), dyf = dy.cast<float>(), yf, dxf;
+    Rows<double, 8> y, dx;
+    LayerNorm<double, 8>::Workspace ws_d;
+    LayerNorm<float, 8>::Workspace ws_f;
+    norm_d.forward(x, y, ws_d);
+    norm_f.forward(xf, yf, ws_f);
+    arena_d.zero_grad();
+    arena_f.zero_grad();
+    norm_d.backward(x, dy, ws_d, &dx);
+    norm_f.backward(xf, dyf, ws_f, &dxf);
+    CHECK((yf.cast<double>() - y).cwiseAbs().maxCoeff() < 1e-5);
+    CHECK((dxf.cast<double>() - dx).cwiseAbs().maxCoeff() < 1e-5);
+    for (int j = 0; j < 8; ++j) {
+      CHECK(std::abs(norm_f.weight_grad[j] - norm_d.weight_grad[j]) < 1e-5 * rows);
+      CHECK(std::abs(norm_f.bias_grad[j] - norm_d.bias_grad[j]) < 1e-5 * rows);
+    }
+    // dx may alias dy
+    Rows<float, 8> in_place = dyf;
+    norm_f.backward(xf, in_place, ws_f, &in_place);
+    CHECK((in_place - dxf).cwiseAbs().maxCoeff() == 0.0f);
+  }
+}
+
 TEST_CASE("golden PyTorch: nn.LayerNorm and nn.GELU values and gradients") {
   auto file = SafetensorsFile::load(fixtures + "/layer_norm_gelu.safetensors");
   {
