@@ -28,8 +28,8 @@
 // Training sorts the batch by visible length into groups (of 32 by default), each run only as
 // long as its longest sequence. With two threads the groups alternate between the policy and
 // a replica over the same weights (its own gradients and dropout streams), each running MLP_g
-// for its own groups, and the replica's gradients are summed in once: a two-thread run repeats itself exactly, but differs from a
-// one-thread run in its dropout draws and rounding.
+// for its own groups, and the replica's gradients are summed in once: a two-thread run repeats
+// itself exactly, but differs from a one-thread run in its dropout draws and rounding.
 //
 // Tensors: goal_mlp.{0,2,4}, state_embedding, positions (Learned), fusion.* (goal_fusion.hpp's
 // names), transformer.encoder.*, transformer.decoder.* (torch's nn.Transformer names),
@@ -167,7 +167,7 @@ class TransformerPolicy {
   struct GoalWorkspace {
     Rows<S, obs_dim + goal_dim> input;          // (obs + goal) per row: its groups' rows, in order
     typename GoalMlp::Workspace mlp;
-    Rows<S, d_model> d_goal_token;              // B × D
+    Rows<S, d_model> d_goal_token;              // one row per input row
   };
 
   // The batch-level part of a training step: every group's decoded tokens, the head and losses.
