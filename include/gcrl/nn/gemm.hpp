@@ -677,8 +677,9 @@ void broadcast_product(int m, int n, int k, float alpha, const float* a, Index l
 
 // Where the broadcast tiles measured faster inside a d_model-8 training step (per-shape
 // cycle counts, bench_transformer_policy): x·W with 8–16 outputs (1.4–5×; with 17–32 outputs
-// the packed path stayed ahead by 5–35%), and weight gradients of at most 32 × 32 (1.3–3×;
-// 8 × 300 over 256 rows was 1.9× faster alone but 30% slower in the step, so wider ones pack).
+// the packed path stayed ahead by 4–35%), and weight gradients of at most 32 × 32 (1.6–3× on
+// most shapes, one of them, 24 × 8 over 896 rows, 36% slower in one run; 8 × 300 over 256 rows
+// was 1.9× faster alone but 31% slower in the step, so wider ones pack).
 inline constexpr int narrow_max_n = lanes;             // op(A) = A
 inline constexpr int narrow_max_k = 64;                // op(A) = A: Wᵀ is copied (k·n ≤ 1024 floats)
 inline constexpr int narrow_gradient_max = 2 * lanes;  // op(A) = Aᵀ: m, n ≤ this
