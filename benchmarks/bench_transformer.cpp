@@ -9,14 +9,15 @@
 //   s_gcsl_encdec_train  the report's S-size model (§2.2: d_model 8, 2 encoder + 2 decoder layers,
 //                    ff 32, 1 head, dropout 0.1; lunar's obs 8, goal 5, 4 actions): 50 state tokens
 //                    and a goal token (T = 51), the hindsight key-padding mask for src and memory, one
-//                    learned decoder query → Linear → logits, CE; batch 256
+//                    learned decoder query → Linear → logits, CE; batch 256 (gcsl_encoder_decoder.hpp)
+//   s_gcsl_encdec_train_grouped  the same model, loss and gradients, run by length groups of 16
+//                    sequences, each only as long as its longest (its flop count is the padded one's)
 // GFLOP/s counts matrix-product flops as torch_bench.py does (training = 3 × forward, attention
 // dense); the S-size count follows the same rules. Arg: threads (2: by halves of the batch,
 // nn::BatchHalves).
 #include <benchmark/benchmark.h>
 
 #include <array>
-#include <cassert>
 #include <cstddef>
 #include <cstdint>
 #include <optional>
@@ -32,30 +33,20 @@
 #include "gcrl/nn/layer_norm.hpp"
 #include "gcrl/nn/linear.hpp"
 #include "gcrl/nn/losses.hpp"
+#include "batch_halves_of.hpp"
+#include "gcsl_encoder_decoder.hpp"
 
 namespace {
 
 using namespace gcrl;
+using bench::half_of;
+using bench::half_rows;
 using S = float;
 constexpr int pool = 16;  // distinct batches, cycled, as torch_bench does
 
 template <int D>
 void fill_normal(Rows<S, D>& m, Rng& rng) {
   for (Eigen::Index i = 0; i < m.size(); ++i) m.data()[i] = S(rng.normal());
-}
-
-// Half `part` (0 or 1) of a batch of 2·half sequences stored `per` rows (or entries) each: the
-// halves are equal (the workloads' batches are even), so each half's mean loss weighs 0.5.
-template <class Matrix>
-Matrix half_rows(const Matrix& m, int part, int half, int per = 1) {
-  assert(m.rows() == 2 * half * per);
-  return m.middleRows(Eigen::Index(part) * half * per, Eigen::Index(half) * per);
-}
-template <class T>
-std::vector<T> half_of(const std::vector<T>& v, int part, int half, int per = 1) {
-  assert(v.size() == std::size_t(2 * half * per));
-  const auto first = v.begin() + std::ptrdiff_t(part) * half * per;
-  return {first, first + std::ptrdiff_t(half) * per};
 }
 
 double block_forward_flops(double batch, double length, double d, double layers) {
@@ -306,99 +297,12 @@ void b_dt_train(benchmark::State& state) {
 
 // ------------------------------------------------------------------------- the report's S size
 
-struct GcslEncoderDecoder {
-  static constexpr int d = 8, ff = 32, obs = 8, goal = 5, actions = 4, states = 50, length = states + 1;
-  using Config = nn::TransformerConfig<d, 1, ff, nn::ReLU, 2, 0.1>;
-  using Encoder = nn::TransformerEncoder<S, Config>;
-  using Decoder = nn::TransformerDecoder<S, Config>;
-  static constexpr std::size_t arena_size = nn::Linear<S, obs, d>::arena_size + nn::Linear<S, goal, d>::arena_size +
-                                            nn::Embedding<S, 1, d>::arena_size + Encoder::arena_size +
-                                            Decoder::arena_size + nn::Linear<S, d, actions>::arena_size;
-  GcslEncoderDecoder(ParameterArena<S>& arena_, Rng& rng, bool initialise = true)
-      : arena(arena_), embed_state(arena, "embed_state"), embed_goal(arena, "embed_goal"),
-        query(arena, "query"), encoder(arena, "transformer.encoder", rng), decoder(arena, "transformer.decoder", rng),
-        head(arena, "head") {
-    if (!initialise) return;
-    embed_state.init_default(rng);
-    embed_goal.init_default(rng);
-    query.init_default(rng);
-    encoder.init_default(rng);
-    decoder.init_default(rng);
-    head.init_default(rng);
-  }
-  struct Batch {
-    Rows<S, obs> states;  // B·50 rows
-    Rows<S, goal> goals;  // B rows
-    std::vector<std::uint8_t> padding;  // B × 51: hidden = 1
-    std::vector<int> actions;
-  };
-  static std::array<Batch, 2> split(const Batch& batch) {
-    const int half = int(batch.goals.rows()) / 2;
-    auto part = [&](int p) {
-      return Batch{half_rows(batch.states, p, half, states), half_rows(batch.goals, p, half),
-                   half_of(batch.padding, p, half, length), half_of(batch.actions, p, half)};
-    };
-    return {part(0), part(1)};
-  }
-  S step(const Batch& batch, S share = 1) {
-    const int b = int(batch.goals.rows());
-    embed_state.forward(batch.states, state_tokens);
-    embed_goal.forward(batch.goals, goal_tokens);
-    tokens.resize(b * length, d);
-    for (int r = 0; r < b; ++r) {
-      tokens.middleRows(r * length, states) = state_tokens.middleRows(r * states, states);
-      tokens.row(r * length + states) = goal_tokens.row(r);
-    }
-    zeros.assign(std::size_t(b), 0);
-    query.forward(zeros, queries);
-    const nn::AttentionMask mask{.key_padding = batch.padding};
-    const auto& memory = encoder.forward(tokens, b, mask, encoder_ws);
-    const auto& decoded = decoder.forward(queries, memory, b, {}, mask, decoder_ws);
-    head.forward(decoded, logits);
-    const S loss = share * nn::softmax_cross_entropy<S, actions>(logits, batch.actions, dlogits);
-    dlogits *= share;
-    head.backward(decoded, dlogits, &dqueries);
-    decoder.backward(queries, memory, dqueries, decoder_ws, &dqueries, &dmemory);
-    query.backward(zeros, dqueries);
-    encoder.backward(tokens, dmemory, encoder_ws, &dmemory);
-    for (int r = 0; r < b; ++r) {
-      state_tokens.middleRows(r * states, states) = dmemory.middleRows(r * length, states);
-      goal_tokens.row(r) = dmemory.row(r * length + states);
-    }
-    embed_state.backward(batch.states, state_tokens, nullptr);
-    embed_goal.backward(batch.goals, goal_tokens, nullptr);
-    return loss;
-  }
-  // torch_bench's rules: matrix products only, attention dense, training = 3 × forward.
-  static double train_flops(double b) {
-    const double t = length;
-    const double encoder_layer = 2 * b * t * d * (3 * d + d + 2 * ff) + 4 * b * t * t * d;
-    const double decoder_layer = 2 * b * d * (3 * d + d) + 4 * b * d       // self-attention, one query
-                                 + 2 * b * d * (2 * d) + 2 * b * t * d * (2 * d) + 4 * b * t * d  // cross
-                                 + 2 * b * d * (2 * ff);
-    return 3 * (2 * b * states * obs * d + 2 * b * goal * d + 2 * encoder_layer + 2 * decoder_layer +
-                2 * b * d * actions);
-  }
-
-  ParameterArena<S>& arena;
-  nn::Linear<S, obs, d> embed_state;
-  nn::Linear<S, goal, d> embed_goal;
-  nn::Embedding<S, 1, d> query;
-  Encoder encoder;
-  Decoder decoder;
-  nn::Linear<S, d, actions> head;
-  Encoder::Workspace encoder_ws;
-  Decoder::Workspace decoder_ws;
-  std::vector<int> zeros;
-  Rows<S, d> state_tokens, goal_tokens, tokens, queries, dqueries, dmemory;
-  Rows<S, actions> logits, dlogits;
-};
-
+template <int GroupSize>
 void s_gcsl_encdec_train(benchmark::State& state) {
-  using Model = GcslEncoderDecoder;
+  using Model = bench::GcslEncoderDecoder<S, GroupSize>;
   Rng rng(0);
   constexpr int batch = 256;
-  std::vector<Model::Batch> batches(pool);
+  std::vector<typename Model::Batch> batches(pool);
   for (auto& b : batches) {
     b.states.resize(batch * Model::states, Model::obs);
     b.goals.resize(batch, Model::goal);
@@ -421,6 +325,11 @@ BENCHMARK(b_dt_train<1>)->Name("b_dt_train/d128-L3-H1-T60-B64")->Arg(1)->Arg(2)-
 BENCHMARK(b_dt_train<4>)->Name("b_dt_train/d128-L3-H4-T60-B64")->Arg(1)->Arg(2)->UseRealTime();
 BENCHMARK(c_gcsl_tf_train<1>)->Name("c_gcsl_tf_train/d128-L3-H1-T2-B256")->Arg(1)->Arg(2)->UseRealTime();
 BENCHMARK(c_gcsl_tf_train<4>)->Name("c_gcsl_tf_train/d128-L3-H4-T2-B256")->Arg(1)->Arg(2)->UseRealTime();
-BENCHMARK(s_gcsl_encdec_train)->Name("s_gcsl_encdec_train/d8-2+2-ff32-H1-T51-B256")->Arg(1)->Arg(2)->UseRealTime();
+BENCHMARK(s_gcsl_encdec_train<0>)->Name("s_gcsl_encdec_train/d8-2+2-ff32-H1-T51-B256")->Arg(1)->Arg(2)->UseRealTime();
+BENCHMARK(s_gcsl_encdec_train<16>)
+    ->Name("s_gcsl_encdec_train_grouped/d8-2+2-ff32-H1-T51-B256")
+    ->Arg(1)
+    ->Arg(2)
+    ->UseRealTime();
 
 }  // namespace

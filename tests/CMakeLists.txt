@@ -23,7 +23,7 @@ endfunction()
 gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_gemm.cpp
                  nn/test_golden_pytorch.cpp nn/test_vicreg.cpp nn/test_fusion.cpp nn/test_lr_schedule.cpp
                  nn/test_attention.cpp nn/test_transformer_layers.cpp nn/test_transformer_blocks.cpp
-                 nn/test_gated_fusion.cpp)
+                 nn/test_gated_fusion.cpp nn/test_length_groups.cpp)
 target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_core core/test_core.cpp)
 # Reading and writing files (checkpoints), where malformed input meets the parsers.

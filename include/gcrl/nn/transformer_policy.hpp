@@ -58,6 +58,7 @@
 #include "gcrl/nn/decoder_stack.hpp"
 #include "gcrl/nn/embedding.hpp"
 #include "gcrl/nn/encoder_stack.hpp"
+#include "gcrl/nn/length_groups.hpp"
 #include "gcrl/nn/film.hpp"
 #include "gcrl/nn/gated_fusion.hpp"
 #include "gcrl/nn/goal_fusion.hpp"
@@ -240,8 +241,7 @@ class TransformerPolicy {
         throw Error("transformer policy: trajectories of " + std::to_string(batch.horizon) +
                     " states, the policy keeps at most " + std::to_string(max_history));
     }
-    // Visible slots of each sequence; the longest first.
-    order_.resize(std::size_t(size));
+    // Visible slots of each sequence.
     visible_.resize(std::size_t(size));
     for (int b = 0; b < size; ++b) {
       if constexpr (needs_trajectories) {
@@ -251,14 +251,12 @@ class TransformerPolicy {
                       ", t_g = " + std::to_string(g) + "; they need 0 <= t_s < t_g < " +
                       std::to_string(batch.horizon));
       }
-      order_[std::size_t(b)] = b;
       visible_[std::size_t(b)] = constrained ? 2
                                  : full      ? batch.goal_index[std::size_t(b)] + 2
                                              : batch.current_index[std::size_t(b)] + 2;
     }
-    std::stable_sort(order_.begin(), order_.end(),
-                     [&](int a, int b) { return visible_[std::size_t(a)] > visible_[std::size_t(b)]; });
-    const int groups = (size + group_size_ - 1) / group_size_;
+    length_groups_.assign(visible_, group_size_);
+    const int groups = length_groups_.groups();
     if (int(train_.size()) < groups) train_.resize(std::size_t(groups));
 
     set_training(true);
@@ -269,15 +267,15 @@ class TransformerPolicy {
     const int parts = two_threads ? 2 : 1;
     if (two_threads) prepare_replica();
     auto model_of = [&](int part) -> TransformerPolicy& { return part == 0 ? *this : *replica_; };
-    auto group_count = [&](int group) { return std::min(group_size_, size - group * group_size_); };
+    auto group_count = [&](int group) { return length_groups_.size(group); };
     // Group `group`'s sequences into its workspace, and its forward through `model`.
     auto forward_group = [&](TransformerPolicy& model, int group, const auto& goal_tokens) {
       auto& ws = train_[std::size_t(group)];
-      const int first = group * group_size_, count = group_count(group);
-      begin(ws, count, visible_[std::size_t(order_[std::size_t(first)])]);
+      const auto members = length_groups_.members(group);
+      begin(ws, int(members.size()), length_groups_.longest(group));
       ws.goal_token = goal_tokens;
-      for (int i = 0; i < count; ++i) {
-        const int b = order_[std::size_t(first + i)];
+      for (int i = 0; i < int(members.size()); ++i) {
+        const int b = members[std::size_t(i)];
         if constexpr (constrained) {
           place_sequence(ws, i, batch.observations, b, 1, 1, &batch.actions[std::size_t(b)]);
         } else {
@@ -298,7 +296,7 @@ class TransformerPolicy {
       goal.input.resize(rows, obs_dim + goal_dim);
       for (int group = part, row = 0; group < groups; group += parts) {
         for (int i = 0; i < group_count(group); ++i, ++row) {
-          const int b = order_[std::size_t(group * group_size_ + i)];
+          const int b = length_groups_.members(group)[std::size_t(i)];
           goal.input.row(row).template head<obs_dim>() = batch.observations.row(b);
           goal.input.row(row).template tail<goal_dim>() = batch.goals.row(b);
         }
@@ -555,7 +553,8 @@ class TransformerPolicy {
   std::vector<Workspace> train_;  // one per length group
   GoalWorkspace train_goal_;
   LossWorkspace loss_;
-  std::vector<int> order_, visible_;
+  std::vector<int> visible_;
+  LengthGroups length_groups_;
   std::vector<int> group_rows_;  // each group's first row in the loss workspace
   int group_size_ = default_group_size;
   std::unique_ptr<TransformerPolicy> replica_;
