@@ -158,9 +158,9 @@ TEST_CASE("gemm: narrow products (d_model 8-32 layers): short inputs, and small 
   for (Trans ta : both) {
     for (Trans tb : both) {
       // x·W with at most 16 outputs and 64 inputs, both sides of each bound.
-      for (int m : {8, 9, 15, 32, 100}) {
-        for (int n : {5, 8, 9, 16, 17}) {
-          for (int k : {1, 8, 24, 64, 65}) run_and_check(ta, tb, m, n, k, (m + n + k) % 3 * 2, 1.0f, 0.0f, rng);
+      for (int m : {8, 9, 10, 13, 15, 32, 100}) {
+        for (int n : {1, 5, 7, 8, 9, 16, 17}) {
+          for (int k : {1, 5, 8, 13, 24, 30, 64, 65}) run_and_check(ta, tb, m, n, k, (m + n + k) % 3 * 2, 1.0f, 0.0f, rng);
         }
       }
       // dYᵀ·X with up to 32 × 32 results over many rows, as is and transposed (n < m).
@@ -174,6 +174,7 @@ TEST_CASE("gemm: narrow products (d_model 8-32 layers): short inputs, and small 
       }
       run_and_check(ta, tb, 24, 8, 70, 2, 1.0f, 0.0f, rng, true);  // beta == 0 overwrites NaN
       run_and_check(ta, tb, 40, 16, 8, 2, 1.0f, 0.0f, rng, true);
+      run_and_check(ta, tb, 27, 8, 24, 2, 1.0f, 0.0f, rng, true);
     }
   }
 }

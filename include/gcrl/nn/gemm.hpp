@@ -675,6 +675,117 @@ void broadcast_product(int m, int n, int k, float alpha, const float* a, Index l
   }
 }
 
+// C = alpha·A·op(B) + beta·C with at most 8 outputs (n ≤ 8, op(A) = A), two rows of C per
+// vector: row i in the low 8 lanes, row i + 1 in the high 8, so no lane idles (a broadcast tile
+// leaves half of each vector empty at 8 outputs). Per block of 8 inputs p0.., a pair of rows is
+// loaded as four 128-bit lanes [a_i(p0..+3) | a_i(p0+4..+7) | a_j(p0..+3) | a_j(p0+4..+7)];
+// broadcasting element q inside each lane (vpermilps) pairs lane 0 with input p0 + q and lane 1
+// with p0 + 4 + q, and the lane-swapped pair gives the other two, so the weights are laid out
+// to match: direct[q] holds op(B) rows p0 + q (outputs 0..3) and p0 + 4 + q (outputs 4..7),
+// swapped[q] the reverse. In-lane broadcasts issue twice as fast as cross-lane ones here.
+namespace paired {
+
+inline constexpr int vectors_per_block = 8;  // direct[0..3], swapped[0..3]
+
+// The weights of every block of 8 inputs, laid out as above (zero past k and past n).
+inline void lay_out_weights(Trans tb, int n, int k, const float* b, Index ldb, float* w) noexcept {
+  auto weight = [&](int p, int j) {
+    if (p >= k || j >= n) return 0.0f;
+    return tb == Trans::Yes ? b[Index(j) * ldb + p] : b[Index(p) * ldb + j];
+  };
+  for (int p0 = 0; p0 < k; p0 += 8) {
+    float* block = w + Index(p0 / 8) * vectors_per_block * lanes;
+    for (int q = 0; q < 4; ++q) {
+      float* direct = block + q * lanes;
+      float* swapped = block + (4 + q) * lanes;
+      for (int half = 0; half < 2; ++half) {
+        for (int j = 0; j < 4; ++j) {
+          direct[8 * half + j] = weight(p0 + q, j);
+          direct[8 * half + 4 + j] = weight(p0 + 4 + q, 4 + j);
+          swapped[8 * half + j] = weight(p0 + 4 + q, j);
+          swapped[8 * half + 4 + j] = weight(p0 + q, 4 + j);
+        }
+      }
+    }
+  }
+}
+
+// Rows [0, rows) of C, rows ≤ 2·Pairs.
+template <int Pairs>
+void tile(int rows, int n, int k, float alpha, const float* a, Index lda, const float* w, float beta, float* c,
+          Index ldc) noexcept {
+  __m512 acc[Pairs];
+#pragma GCC unroll 4
+  for (int r = 0; r < Pairs; ++r) acc[r] = _mm512_setzero_ps();
+  for (int p0 = 0; p0 < k; p0 += 8) {
+    const __mmask8 in = __mmask8(lane_mask(std::min(8, k - p0)));
+    const float* block = w + Index(p0 / 8) * vectors_per_block * lanes;
+    __m512 pair[Pairs], swapped[Pairs];
+#pragma GCC unroll 4
+    for (int r = 0; r < Pairs; ++r) {
+      const __m256 low = _mm256_maskz_loadu_ps(in, a + Index(2 * r) * lda + p0);
+      const __m256 high = 2 * r + 1 < rows ? _mm256_maskz_loadu_ps(in, a + Index(2 * r + 1) * lda + p0)
+                                           : _mm256_setzero_ps();
+      pair[r] = _mm512_insertf32x8(_mm512_castps256_ps512(low), high, 1);
+      swapped[r] = _mm512_shuffle_f32x4(pair[r], pair[r], 0b10110001);
+    }
+#pragma GCC unroll 4
+    for (int q = 0; q < 4; ++q) {
+      const __m512 direct_w = _mm512_loadu_ps(block + q * lanes);
+      const __m512 swapped_w = _mm512_loadu_ps(block + (4 + q) * lanes);
+#pragma GCC unroll 4
+      for (int r = 0; r < Pairs; ++r) {
+        // vpermilps's immediate: element q of every 128-bit lane (q·0b01010101).
+        switch (q) {
+          case 0:
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(pair[r], 0x00), direct_w, acc[r]);
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(swapped[r], 0x00), swapped_w, acc[r]);
+            break;
+          case 1:
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(pair[r], 0x55), direct_w, acc[r]);
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(swapped[r], 0x55), swapped_w, acc[r]);
+            break;
+          case 2:
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(pair[r], 0xaa), direct_w, acc[r]);
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(swapped[r], 0xaa), swapped_w, acc[r]);
+            break;
+          default:
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(pair[r], 0xff), direct_w, acc[r]);
+            acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(swapped[r], 0xff), swapped_w, acc[r]);
+        }
+      }
+    }
+  }
+  const __mmask8 out = __mmask8(lane_mask(n));
+  const __m256 alpha_v = _mm256_set1_ps(alpha), beta_v = _mm256_set1_ps(beta);
+#pragma GCC unroll 4
+  for (int r = 0; r < Pairs; ++r) {
+    for (int half = 0; half < 2 && 2 * r + half < rows; ++half) {
+      float* row = c + Index(2 * r + half) * ldc;
+      const __m256 sum = half == 0 ? _mm512_castps512_ps256(acc[r]) : _mm512_extractf32x8_ps(acc[r], 1);
+      __m256 result = _mm256_mul_ps(sum, alpha_v);
+      if (beta != 0.0f) result = _mm256_fmadd_ps(beta_v, _mm256_maskz_loadu_ps(out, row), result);
+      _mm256_mask_storeu_ps(row, out, result);
+    }
+  }
+}
+
+inline void product(Trans tb, int m, int n, int k, float alpha, const float* a, Index lda, const float* b, Index ldb,
+                    float beta, float* c, Index ldc) noexcept {
+  float* const w = thread_workspace().get(std::size_t((k + 7) / 8) * vectors_per_block * lanes);
+  lay_out_weights(tb, n, k, b, ldb, w);
+  int i = 0;
+  for (; i + 8 <= m; i += 8) tile<4>(8, n, k, alpha, a + Index(i) * lda, lda, w, beta, c + Index(i) * ldc, ldc);
+  const int rest = m - i;
+  const float* a_rest = a + Index(i) * lda;
+  float* c_rest = c + Index(i) * ldc;
+  if (rest > 4) tile<4>(rest, n, k, alpha, a_rest, lda, w, beta, c_rest, ldc);
+  else if (rest > 2) tile<2>(rest, n, k, alpha, a_rest, lda, w, beta, c_rest, ldc);
+  else if (rest > 0) tile<1>(rest, n, k, alpha, a_rest, lda, w, beta, c_rest, ldc);
+}
+
+}  // namespace paired
+
 // Where the broadcast tiles measured faster inside a d_model-8 training step (per-shape
 // cycle counts, bench_transformer_policy): x·W with 8–16 outputs (1.4–5×; with 17–32 outputs
 // the packed path stayed ahead by 4–35%), and weight gradients of at most 32 × 32 (1.6–3× on
@@ -689,6 +800,10 @@ inline bool gemm_narrow(Trans ta, Trans tb, int m, int n, int k, float alpha, co
                         const float* b, Index ldb, float beta, float* c, Index ldc) {
   if (ta == Trans::No) {
     if (n > narrow_max_n || k > narrow_max_k || m < 8) return false;
+    if (n <= 8) {
+      paired::product(tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+      return true;
+    }
     if (tb == Trans::Yes) {  // Wᵀ (W stored n×k) copied k×n, rows contiguous
       float* const wt = thread_workspace().get(std::size_t(k) * n);
       for (int j = 0; j < n; ++j)
