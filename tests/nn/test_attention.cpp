@@ -296,6 +296,25 @@ void check_golden(const std::string& file_name, AttentionAlgorithm algorithm) {
 
 }  // namespace
 
+TEST_CASE("attention kernels: transposing K or V, every width up to 20 and height up to 40, padded strides") {
+  for (int rows = 1; rows <= 40; ++rows) {
+    for (int cols = 1; cols <= 20; ++cols) {
+      const int lds = cols + rows % 3, ldd = rows + 5;
+      std::vector<float> src(std::size_t(rows) * std::size_t(lds)), dst(std::size_t(cols) * std::size_t(ldd), -1.0f);
+      for (std::size_t i = 0; i < src.size(); ++i) src[i] = float(i) * 0.5f + 1.0f;
+      nn::attention::detail::transpose(src.data(), rows, cols, lds, dst.data(), ldd);
+      bool exact = true, untouched = true;
+      for (int c = 0; c < cols; ++c) {
+        for (int r = 0; r < rows; ++r) exact &= dst[std::size_t(c * ldd + r)] == src[std::size_t(r * lds + c)];
+        for (int r = rows; r < ldd; ++r) untouched &= dst[std::size_t(c * ldd + r)] == -1.0f;
+      }
+      INFO("rows ", rows, ", cols ", cols);
+      CHECK(exact);
+      CHECK(untouched);
+    }
+  }
+}
+
 TEST_CASE("attention kernels: Direct and Flash equal the definition under every mask") {
   Rng rng(21);
   SUBCASE("double, many small flash tiles, two heads") {
