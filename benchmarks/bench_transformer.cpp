@@ -23,6 +23,7 @@
 #include <optional>
 #include <vector>
 
+#include "batch_halves_of.hpp"
 #include "gcrl/nn/activations.hpp"
 #include "gcrl/nn/adam.hpp"
 #include "gcrl/nn/batch_halves.hpp"
@@ -33,7 +34,6 @@
 #include "gcrl/nn/layer_norm.hpp"
 #include "gcrl/nn/linear.hpp"
 #include "gcrl/nn/losses.hpp"
-#include "batch_halves_of.hpp"
 #include "gcsl_encoder_decoder.hpp"
 
 namespace {
