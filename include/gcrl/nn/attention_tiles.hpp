@@ -146,40 +146,15 @@ void product(Trans ta, int m, int n, int k, S alpha, const S* a, int lda, const 
 
 // dst[c, r] = src[r, c] for r < rows, c < cols (dst row stride ldd ≥ rows).
 #if defined(__AVX512F__)
-// Rows [0, height) (≤ 16) of a block `cols` ≤ 8 wide, transposed: vector r holds row r in its
-// low half and row 8 + r in its high half, so the in-lane steps of an 8 × 8 transpose (unpack,
-// shuffle) and one cross-lane step per output transpose both halves together, and output c is
-// column c of all 16 rows: 24 shuffles where a 16 × 16 transpose takes 64.
+// Rows [0, height) (≤ 16) of a block `cols` ≤ 8 wide, transposed (transpose8x8_halves).
 inline void transpose16x8(const float* src, int height, int cols, int lds, float* dst, int ldd) noexcept {
-  using gcrl::nn::detail::avx512::lane_mask;
-  const __mmask8 width = __mmask8(lane_mask(cols));
-  auto row = [&](int r) { return r < height ? _mm256_maskz_loadu_ps(width, src + Index(r) * lds) : _mm256_setzero_ps(); };
-  __m512 v[8], t[8];
-#pragma GCC unroll 8
-  for (int r = 0; r < 8; ++r) v[r] = _mm512_insertf32x8(_mm512_castps256_ps512(row(r)), row(8 + r), 1);
-#pragma GCC unroll 4
-  for (int r = 0; r < 8; r += 2) {
-    t[r] = _mm512_unpacklo_ps(v[r], v[r + 1]);
-    t[r + 1] = _mm512_unpackhi_ps(v[r], v[r + 1]);
-  }
-#pragma GCC unroll 2
-  for (int r = 0; r < 8; r += 4) {
-    v[r] = _mm512_shuffle_ps(t[r], t[r + 2], 0x44);
-    v[r + 1] = _mm512_shuffle_ps(t[r], t[r + 2], 0xee);
-    v[r + 2] = _mm512_shuffle_ps(t[r + 1], t[r + 3], 0x44);
-    v[r + 3] = _mm512_shuffle_ps(t[r + 1], t[r + 3], 0xee);
-  }
-  // Output c < 4 joins 128-bit lane 0 of v[c] and of v[4 + c] (lane 2 in the high half); c ≥ 4
-  // joins lanes 1 (and 3).
-  const __m512i low_lanes = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27);
-  const __m512i high_lanes = _mm512_setr_epi32(4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31);
+  using gcrl::nn::detail::avx512::lane_mask, gcrl::nn::detail::avx512::load_rows_of_8,
+      gcrl::nn::detail::avx512::transpose8x8_halves;
+  __m512 v[8];
+  load_rows_of_8(src, lds, height, cols, v);
+  transpose8x8_halves(v);
   const __mmask16 rows = lane_mask(height);
-#pragma GCC unroll 8
-  for (int c = 0; c < 8; ++c) {
-    if (c >= cols) break;
-    const __m512 column = _mm512_permutex2var_ps(v[c % 4], c < 4 ? low_lanes : high_lanes, v[4 + c % 4]);
-    _mm512_mask_storeu_ps(dst + Index(c) * ldd, rows, column);
-  }
+  for (int c = 0; c < cols; ++c) _mm512_mask_storeu_ps(dst + Index(c) * ldd, rows, v[c]);
 }
 #endif
 

@@ -193,6 +193,55 @@ inline void transpose16(__m512 rows[16]) noexcept {
   }
 }
 
+// Two 8 × 8 transposes at once, one in each 256-bit half: v[r] holds rows r and 8 + r of a
+// 16 × 8 block (low and high half); afterwards v[c] holds column c of all 16 rows (lane i =
+// row i). The same call turns columns back into rows. The in-lane steps of an 8 × 8 transpose
+// (unpack, shuffle) act on both halves together, and one cross-lane step per output joins
+// them: 24 shuffles, where a 16 × 16 transpose takes 64.
+inline void transpose8x8_halves(__m512 (&v)[8]) noexcept {
+  __m512 t[8];
+#pragma GCC unroll 4
+  for (int r = 0; r < 8; r += 2) {
+    t[r] = _mm512_unpacklo_ps(v[r], v[r + 1]);
+    t[r + 1] = _mm512_unpackhi_ps(v[r], v[r + 1]);
+  }
+  __m512 u[8];
+#pragma GCC unroll 2
+  for (int r = 0; r < 8; r += 4) {
+    u[r] = _mm512_shuffle_ps(t[r], t[r + 2], 0x44);
+    u[r + 1] = _mm512_shuffle_ps(t[r], t[r + 2], 0xee);
+    u[r + 2] = _mm512_shuffle_ps(t[r + 1], t[r + 3], 0x44);
+    u[r + 3] = _mm512_shuffle_ps(t[r + 1], t[r + 3], 0xee);
+  }
+  // Column c < 4 joins 128-bit lane 0 of u[c] and of u[4 + c] (lane 2 in the high half);
+  // c ≥ 4 joins lanes 1 (and 3).
+  const __m512i low_lanes = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27);
+  const __m512i high_lanes = _mm512_setr_epi32(4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31);
+#pragma GCC unroll 4
+  for (int c = 0; c < 4; ++c) {
+    v[c] = _mm512_permutex2var_ps(u[c], low_lanes, u[4 + c]);
+    v[4 + c] = _mm512_permutex2var_ps(u[c], high_lanes, u[4 + c]);
+  }
+}
+
+// Rows [0, height) (≤ 16) of `src` (8 floats each, row stride lds; `width` of them read, the
+// rest zero) as transpose8x8_halves expects them.
+inline void load_rows_of_8(const float* src, Index lds, int height, int width, __m512 (&v)[8]) noexcept {
+  const __mmask8 columns = __mmask8(lane_mask(width));
+  auto row = [&](int r) { return r < height ? _mm256_maskz_loadu_ps(columns, src + r * lds) : _mm256_setzero_ps(); };
+#pragma GCC unroll 8
+  for (int r = 0; r < 8; ++r) v[r] = _mm512_insertf32x8(_mm512_castps256_ps512(row(r)), row(8 + r), 1);
+}
+
+// The inverse of load_rows_of_8 after a transpose back: rows [0, height) to `dst`.
+inline void store_rows_of_8(const __m512 (&v)[8], int height, float* dst, Index ldd) noexcept {
+#pragma GCC unroll 8
+  for (int r = 0; r < 8; ++r) {
+    if (r < height) _mm256_storeu_ps(dst + r * ldd, _mm512_castps512_ps256(v[r]));
+    if (8 + r < height) _mm256_storeu_ps(dst + (8 + r) * ldd, _mm512_extractf32x8_ps(v[r], 1));
+  }
+}
+
 // Packs op(B)[p0:p0+kc, j0:j0+nc] into slivers of NR columns. Sliver s starts at
 // out + s·kc·NR and holds kc rows of its width rounded up to 16 (FullWidth: to NR),
 // zero-padded, so the micro-kernel reads it with aligned full-vector loads.
