@@ -143,13 +143,14 @@ struct GcslEncoderDecoder : GcslEncoderDecoderShape {
 
   // What one length group keeps between its forward and its backward.
   struct Group {
-    int count = 0, slots = 0;
+    int slots = 0;
     Rows<S, obs> states;    // (count·slots) × obs: s_0..s_t1 at slots 0..t1, zero elsewhere
     Rows<S, d> tokens;      // the encoder's input: embedded states, the goal token at slot t1 + 1
     std::vector<int> lengths;  // visible slots per sequence (keys at or past them hidden)
     Rows<S, d> queries, d_queries, d_memory;
     typename Encoder::Workspace encoder;
     typename Decoder::Workspace decoder;
+    int count() const { return int(lengths.size()); }
   };
 
   // Visible states of sequence r: the hindsight mask must show a prefix s_0..s_t1 and the goal.
@@ -178,25 +179,24 @@ struct GcslEncoderDecoder : GcslEncoderDecoderShape {
     for (int g = 0, row = 0; g < count; ++g) {
       Group& group = groups[std::size_t(g)];
       const auto members = length_groups.members(g);
-      group.count = int(members.size());
-      group.slots = length_groups.longest(g);
-      group.states.setZero(Eigen::Index(group.count) * group.slots, obs);
       group.lengths.resize(members.size());
-      for (int i = 0; i < group.count; ++i) {
+      group.slots = length_groups.longest(g);
+      group.states.setZero(Eigen::Index(group.count()) * group.slots, obs);
+      for (int i = 0; i < group.count(); ++i) {
         const int r = members[std::size_t(i)], shown = visible[std::size_t(r)] - 1;
         group.states.middleRows(i * group.slots, shown) = batch.states.middleRows(r * states, shown);
         group.lengths[std::size_t(i)] = shown + 1;
         targets.push_back(batch.actions[std::size_t(r)]);
       }
       embed_state.forward(group.states, group.tokens);
-      for (int i = 0; i < group.count; ++i)
+      for (int i = 0; i < group.count(); ++i)
         group.tokens.row(i * group.slots + group.lengths[std::size_t(i)] - 1) = goal_tokens.row(members[std::size_t(i)]);
-      zeros.assign(std::size_t(group.count), 0);
+      zeros.assign(std::size_t(group.count()), 0);
       query.forward(zeros, group.queries);
       const nn::AttentionMask mask{.key_lengths = group.lengths};
-      const auto& memory = encoder.forward(group.tokens, group.count, mask, group.encoder);
-      decoded_all.middleRows(row, group.count) = decoder.forward(group.queries, memory, group.count, {}, mask, group.decoder);
-      row += group.count;
+      const auto& memory = encoder.forward(group.tokens, group.count(), mask, group.encoder);
+      decoded_all.middleRows(row, group.count()) = decoder.forward(group.queries, memory, group.count(), {}, mask, group.decoder);
+      row += group.count();
     }
     head.forward(decoded_all, logits);
     const S loss = share * nn::softmax_cross_entropy<S, actions>(logits, targets, dlogits);
@@ -207,13 +207,13 @@ struct GcslEncoderDecoder : GcslEncoderDecoderShape {
       Group& group = groups[std::size_t(g)];
       const auto members = length_groups.members(g);
       const auto& memory = group.encoder.output;
-      group.d_queries = dqueries.middleRows(row, group.count);
-      row += group.count;
+      group.d_queries = dqueries.middleRows(row, group.count());
+      row += group.count();
       decoder.backward(group.queries, memory, group.d_queries, group.decoder, &group.d_queries, &group.d_memory);
-      zeros.assign(std::size_t(group.count), 0);
+      zeros.assign(std::size_t(group.count()), 0);
       query.backward(zeros, group.d_queries);
       encoder.backward(group.tokens, group.d_memory, group.encoder, &group.d_memory);
-      for (int i = 0; i < group.count; ++i) {
+      for (int i = 0; i < group.count(); ++i) {
         auto goal_row = group.d_memory.row(i * group.slots + group.lengths[std::size_t(i)] - 1);
         d_goal_tokens.row(members[std::size_t(i)]) = goal_row;
         goal_row.setZero();

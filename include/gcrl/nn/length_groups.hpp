@@ -37,7 +37,6 @@ class LengthGroups {
   }
   // Positions the group runs: its longest sequence's.
   int longest(int group) const { return visible_[std::size_t(members(group)[0])]; }
-  int visible(int b) const { return visible_[std::size_t(b)]; }
 
  private:
   std::vector<int> visible_, order_;
