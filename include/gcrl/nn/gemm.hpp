@@ -731,8 +731,9 @@ void broadcast_product(int m, int n, int k, float alpha, const float* a, Index l
 // broadcasting element q inside each lane (vpermilps) pairs lane 0 with input p0 + q and lane 1
 // with p0 + 4 + q, and the lane-swapped pair gives the other two, so the weights are laid out
 // to match: direct[q] holds op(B) rows p0 + q (outputs 0..3) and p0 + 4 + q (outputs 4..7),
-// swapped[q] the reverse. On an 832 × 8 × 8 product in cache this ran 1.4× faster than the same
-// pairing with cross-lane broadcasts (vpermps) and 2.3× faster than the broadcast tile.
+// swapped[q] the reverse. In a standalone test of the tile schemes (an 832 × 8 × 8 product in
+// cache) this ran 1.4× faster than the same pairing with cross-lane broadcasts (vpermps) and
+// 2.3× faster than the broadcast tile; inside the training steps see docs/results.md.
 namespace paired {
 
 inline constexpr int vectors_per_block = 8;  // direct[0..3], swapped[0..3]
