@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <string>
 
+#include "gcrl/core/retained_heap.hpp"
 #include "gcsl_program.hpp"
 
 namespace {
@@ -30,6 +31,7 @@ int dispatch_env(const CommandLine& options) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  gcrl::retain_freed_memory();  // training steps resize their workspaces (core/retained_heap.hpp)
   auto options = gcsl_program::command_line();
   options.parse_command_line(argc, argv);
   if (options.values.at("out").empty())

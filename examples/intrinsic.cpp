@@ -24,6 +24,7 @@
 #include <string>
 
 #include "command_line.hpp"
+#include "gcrl/core/retained_heap.hpp"
 #include "gcrl/env/discretized.hpp"
 #include "gcrl/env/point_mass.hpp"
 #include "gcrl/intrinsic.hpp"
@@ -298,6 +299,7 @@ int run(const CommandLine& options) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  gcrl::retain_freed_memory();  // core/retained_heap.hpp
   auto options = command_line();
   options.parse_command_line(argc, argv);
   try {

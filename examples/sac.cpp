@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <string>
 
+#include "gcrl/core/retained_heap.hpp"
 #include "sac_program.hpp"
 
 namespace {
@@ -106,6 +107,7 @@ int run(const CommandLine& cli) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  gcrl::retain_freed_memory();  // core/retained_heap.hpp
   CommandLine cli{"sac",
           usage,
           {{"env", "hopper"},

@@ -26,6 +26,8 @@ gcrl_test_binary(test_nn nn/test_layers.cpp nn/test_optimizers.cpp nn/test_gemm.
                  nn/test_gated_fusion.cpp nn/test_length_groups.cpp)
 target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures")
 gcrl_test_binary(test_core core/test_core.cpp)
+# Its own binary: glibc's allocator settings are process-wide.
+gcrl_test_binary(test_retained_heap core/test_retained_heap.cpp)
 # Reading and writing files (checkpoints), where malformed input meets the parsers.
 gcrl_test_binary(test_io nn/test_checkpoint.cpp)
 gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp

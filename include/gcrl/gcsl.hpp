@@ -6,6 +6,7 @@
 #include "gcrl/core/error.hpp"
 #include "gcrl/core/parameter_arena.hpp"
 #include "gcrl/core/random.hpp"
+#include "gcrl/core/retained_heap.hpp"
 #include "gcrl/core/safetensors.hpp"
 #include "gcrl/core/tensor.hpp"
 

@@ -24,6 +24,7 @@
 #include "gcrl/algo/ppo.hpp"
 #include "gcrl/algo/progress_bar.hpp"
 #include "gcrl/core/random.hpp"
+#include "gcrl/core/retained_heap.hpp"
 #include "gcrl/env/goal_env.hpp"
 #include "gcrl/env/goal_reaching.hpp"
 #include "gcrl/env/grid_world.hpp"
