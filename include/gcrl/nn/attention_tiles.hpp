@@ -426,7 +426,21 @@ struct DropoutBits {
     for (int r = 0; r < rows; ++r) {
       const S* w = marked + Index(r) * ldm;
       S* dst = out + Index(r) * ldo;
-      for (int c = 0; c < cols; ++c) dst[c] = std::signbit(w[c]) ? S(0) : w[c] * kept;
+      int c = 0;
+#if defined(__AVX512F__)
+      // Rows are 20–60 keys here: two masked vectors, where the compiler's loop ends in a
+      // scalar tail.
+      if constexpr (std::is_same_v<S, float>) {
+        const __m512 kept16 = _mm512_set1_ps(kept);
+        for (; c < cols; c += 16) {
+          const __mmask16 valid = avx512::lane_mask(cols - c);
+          const __m512 weight = _mm512_maskz_loadu_ps(valid, w + c);
+          const __mmask16 dropped = _mm512_cmplt_epi32_mask(_mm512_castps_si512(weight), _mm512_setzero_si512());
+          _mm512_mask_storeu_ps(dst + c, valid, _mm512_maskz_mul_ps(__mmask16(~dropped), weight, kept16));
+        }
+      }
+#endif
+      for (; c < cols; ++c) dst[c] = std::signbit(w[c]) ? S(0) : w[c] * kept;
     }
   }
   // The softmax backward through dropout, from marked weights: given dP of the dropped-out
@@ -434,7 +448,20 @@ struct DropoutBits {
   template <class S>
   void dropped_gradient(const S* marked, S* row, int cols, S delta) const noexcept {
     const S kept = S(scale);
-    for (int c = 0; c < cols; ++c) {
+    int c = 0;
+#if defined(__AVX512F__)
+    if constexpr (std::is_same_v<S, float>) {
+      const __m512 kept16 = _mm512_set1_ps(kept), delta16 = _mm512_set1_ps(delta);
+      for (; c < cols; c += 16) {
+        const __mmask16 valid = avx512::lane_mask(cols - c);
+        const __m512 w = _mm512_maskz_loadu_ps(valid, marked + c);
+        const __mmask16 dropped = _mm512_cmplt_epi32_mask(_mm512_castps_si512(w), _mm512_setzero_si512());
+        const __m512 d_weight = _mm512_maskz_mul_ps(__mmask16(~dropped), _mm512_maskz_loadu_ps(valid, row + c), kept16);
+        _mm512_mask_storeu_ps(row + c, valid, _mm512_mul_ps(_mm512_abs_ps(w), _mm512_sub_ps(d_weight, delta16)));
+      }
+    }
+#endif
+    for (; c < cols; ++c) {
       const S w = marked[c];
       row[c] = std::abs(w) * ((std::signbit(w) ? S(0) : row[c] * kept) - delta);
     }
