@@ -177,6 +177,15 @@ struct ItemKeys {
     return mask_row_max(row, cols, visible, padding != nullptr ? padding + j0 : nullptr,
                         boolean != nullptr ? boolean + j0 : nullptr);
   }
+  // row_max for query rows [i0, i0 + rows) of a block (row stride ld), into out[0, rows).
+  void rows_max(int i0, int rows, int j0, int cols, S* p, Index ld, S* out) const noexcept {
+    if (mask->causal || !mask->boolean.empty()) {  // each row its own mask
+      for (int r = 0; r < rows; ++r) out[r] = row_max(i0 + r, j0, cols, p + Index(r) * ld);
+      return;
+    }
+    const std::uint8_t* padding = index != nullptr ? nullptr : mask->padding_row(b, tk);
+    mask_rows_max(p, ld, rows, cols, end(i0) - j0, padding != nullptr ? padding + j0 : nullptr, out);
+  }
   // Original positions of keys j0 …, for the dropout bits (null: the identity).
   const S* columns(int j0) const { return index != nullptr ? index + j0 : nullptr; }
 };
@@ -295,12 +304,9 @@ void forward(const Problem<S>& problem, AttentionAlgorithm algorithm, S* o, int 
         detail::product<S>(Trans::No, rows, cols, dh, scale, q + Index(i0) * problem.ldq, problem.ldq, kt, ldt, S(0),
                            p_block, tk);
         // Row by row each step is a chain of dependent vector operations; pass by pass (and
-        // four rows at a time in exp_rows) the rows' chains overlap.
-        for (int r = 0; r < rows; ++r) {
-          S* row = p_block + Index(r) * tk;
-          std::fill(row + cols, row + tk, S(0));
-          row_max[r] = keys.row_max(i0 + r, 0, cols, row);
-        }
+        // four rows at a time in rows_max and exp_rows) the rows' chains overlap.
+        for (int r = 0; r < rows; ++r) std::fill(p_block + Index(r) * tk + cols, p_block + Index(r) * tk + tk, S(0));
+        keys.rows_max(i0, rows, 0, cols, p_block, tk, row_max);
         detail::exp_rows(p_block, tk, rows, cols, row_max, row_sum);  // a fully hidden row: zeros
         for (int r = 0; r < rows; ++r)
           if (row_sum[r] != S(0)) detail::scale_row(p_block + Index(r) * tk, cols, S(1) / row_sum[r]);

@@ -369,6 +369,40 @@ S mask_row_max(S* row, int cols, int end, const std::uint8_t* padding, const std
   return best;
 }
 
+// mask_row_max over `rows` rows (row stride ld) that share one mask, writing each row's max
+// to out[r]. One row's max is a chain of dependent steps ending in a horizontal reduction; at
+// 20–60 keys that chain is the cost, so four rows go at a time, their chains overlapping, and
+// the hidden columns are found once for all of them.
+template <class S>
+void mask_rows_max(S* p, Index ld, int rows, int cols, int end, const std::uint8_t* padding, S* out) noexcept {
+  int r = 0;
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<S, float>) {
+    if (cols <= 64) {
+      const int visible = std::clamp(end, 0, cols);
+      std::uint64_t hidden = visible < 64 ? ~std::uint64_t(0) << visible : 0;
+      if (padding != nullptr) hidden |= nonzero_bits(padding, visible);
+      const __m512 minus_infinity = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+      for (; r + 4 <= rows; r += 4) {
+        __m512 best[4] = {minus_infinity, minus_infinity, minus_infinity, minus_infinity};
+        for (int v = 0; v * 16 < cols; ++v) {
+          const __mmask16 lanes = avx512::lane_mask(cols - v * 16), hide = __mmask16(hidden >> (16 * v));
+#pragma GCC unroll 4
+          for (int j = 0; j < 4; ++j) {
+            float* at = p + Index(r + j) * ld + 16 * v;
+            const __m512 x = _mm512_mask_mov_ps(_mm512_maskz_loadu_ps(lanes, at), hide, minus_infinity);
+            if (hide != 0) _mm512_mask_storeu_ps(at, lanes, x);
+            best[j] = _mm512_mask_max_ps(best[j], lanes, best[j], x);
+          }
+        }
+        for (int j = 0; j < 4; ++j) out[r + j] = max16(best[j]);
+      }
+    }
+  }
+#endif
+  for (; r < rows; ++r) out[r] = mask_row_max(p + Index(r) * ld, cols, end, padding, nullptr);
+}
+
 // ---- dropout bits ------------------------------------------------------------------------
 
 // Attention dropout: a counter-based keep/drop bit of the seed and the weight's position, so the
