@@ -514,6 +514,29 @@ TEST_CASE("attention dropout: the vectorised mask is the scalar hash's, for any 
   }
 }
 
+TEST_CASE("attention softmax: the row max of rows sharing a mask equals the row-by-row max, masking included") {
+  Rng rng(31);
+  const int ld = 72;
+  for (int cols : {1, 7, 16, 17, 26, 33, 48, 63, 64, 65, 70})
+    for (int rows : {1, 3, 4, 5, 9}) {
+      const int end = int(rng.below(std::uint64_t(cols) + 2));  // 0 … cols + 1
+      std::vector<std::uint8_t> padding(static_cast<std::size_t>(cols));
+      for (auto& p : padding) p = rng.below(4) == 0 ? 1 : 0;
+      for (const std::uint8_t* mask : {static_cast<const std::uint8_t*>(nullptr), static_cast<const std::uint8_t*>(padding.data())}) {
+        std::vector<float> together(std::size_t(rows) * ld), alone;
+        for (auto& x : together) x = float(rng.normal());
+        alone = together;
+        std::vector<float> maxima(static_cast<std::size_t>(rows));
+        attention::detail::mask_rows_max(together.data(), ld, rows, cols, end, mask, maxima.data());
+        for (int r = 0; r < rows; ++r) {
+          const float expected = attention::detail::mask_row_max(alone.data() + std::size_t(r) * ld, cols, end, mask, nullptr);
+          CHECK(maxima[std::size_t(r)] == expected);
+        }
+        CHECK(together == alone);  // the same entries set to −∞, nothing past cols touched
+      }
+    }
+}
+
 TEST_CASE("attention masks: a hidden key or value changes nothing; causal never looks ahead") {
   Rng rng(26);
   using Attention = MultiHeadAttention<double, 8, 2>;
