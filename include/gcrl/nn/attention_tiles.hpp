@@ -330,6 +330,26 @@ inline std::uint64_t nonzero_bits(const std::uint8_t* bytes, int n) noexcept {
 #endif
 }
 
+#if defined(__AVX512F__)
+// The hidden columns of one chunk of at most 64: those at or past `visible`, and those that
+// padding or boolean (either null) marks.
+inline std::uint64_t hidden_columns(int visible, const std::uint8_t* padding, const std::uint8_t* boolean) noexcept {
+  std::uint64_t hidden = visible < 64 ? ~std::uint64_t(0) << visible : 0;
+  if (padding != nullptr) hidden |= nonzero_bits(padding, visible);
+  if (boolean != nullptr) hidden |= nonzero_bits(boolean, visible);
+  return hidden;
+}
+
+// One 16-lane step of the masked max: the hidden lanes of `at` become −∞ (stored back only when
+// there are any), and the row folds into `best`.
+inline __m512 hide_and_fold_max(float* at, __mmask16 lanes, __mmask16 hide, __m512 best) noexcept {
+  const __m512 minus_infinity = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  const __m512 x = _mm512_mask_mov_ps(_mm512_maskz_loadu_ps(lanes, at), hide, minus_infinity);
+  if (hide != 0) _mm512_mask_storeu_ps(at, lanes, x);
+  return _mm512_mask_max_ps(best, lanes, best, x);
+}
+#endif
+
 // One row of scores: writes −∞ over the hidden ones (columns at or past `end`, and where
 // padding or boolean — either null — is nonzero) and returns the row's max (−∞ when all are
 // hidden).
@@ -339,21 +359,13 @@ S mask_row_max(S* row, int cols, int end, const std::uint8_t* padding, const std
 #if defined(__AVX512F__)
   if constexpr (std::is_same_v<S, float>) {
     __m512 best = _mm512_set1_ps(minus_infinity);
-    const __m512 hidden_value = _mm512_set1_ps(minus_infinity);
     for (int c0 = 0; c0 < cols; c0 += 64) {
       const int n = std::min(64, cols - c0), visible = std::clamp(end - c0, 0, n);
-      std::uint64_t hidden = visible < 64 ? ~std::uint64_t(0) << visible : 0;
-      if (padding != nullptr) hidden |= nonzero_bits(padding + c0, visible);
-      if (boolean != nullptr) hidden |= nonzero_bits(boolean + c0, visible);
-      for (int v = 0; v * 16 < n; ++v) {
-        const int left = n - v * 16;
-        const __mmask16 lanes = left >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << left) - 1u);
-        const auto hide = __mmask16(hidden >> (16 * v));
-        float* at = row + c0 + 16 * v;
-        const __m512 x = _mm512_mask_mov_ps(_mm512_maskz_loadu_ps(lanes, at), hide, hidden_value);
-        if (hide != 0) _mm512_mask_storeu_ps(at, lanes, x);
-        best = _mm512_mask_max_ps(best, lanes, best, x);
-      }
+      const std::uint64_t hidden = hidden_columns(visible, padding != nullptr ? padding + c0 : nullptr,
+                                                  boolean != nullptr ? boolean + c0 : nullptr);
+      for (int v = 0; v * 16 < n; ++v)
+        best = hide_and_fold_max(row + c0 + 16 * v, avx512::lane_mask(n - v * 16),
+                                 __mmask16(hidden >> (16 * v)), best);
     }
     return max16(best);
   }
@@ -379,21 +391,15 @@ void mask_rows_max(S* p, Index ld, int rows, int cols, int end, const std::uint8
 #if defined(__AVX512F__)
   if constexpr (std::is_same_v<S, float>) {
     if (cols <= 64) {
-      const int visible = std::clamp(end, 0, cols);
-      std::uint64_t hidden = visible < 64 ? ~std::uint64_t(0) << visible : 0;
-      if (padding != nullptr) hidden |= nonzero_bits(padding, visible);
+      const std::uint64_t hidden = hidden_columns(std::clamp(end, 0, cols), padding, nullptr);
       const __m512 minus_infinity = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
       for (; r + 4 <= rows; r += 4) {
         __m512 best[4] = {minus_infinity, minus_infinity, minus_infinity, minus_infinity};
         for (int v = 0; v * 16 < cols; ++v) {
           const __mmask16 lanes = avx512::lane_mask(cols - v * 16), hide = __mmask16(hidden >> (16 * v));
 #pragma GCC unroll 4
-          for (int j = 0; j < 4; ++j) {
-            float* at = p + Index(r + j) * ld + 16 * v;
-            const __m512 x = _mm512_mask_mov_ps(_mm512_maskz_loadu_ps(lanes, at), hide, minus_infinity);
-            if (hide != 0) _mm512_mask_storeu_ps(at, lanes, x);
-            best[j] = _mm512_mask_max_ps(best[j], lanes, best[j], x);
-          }
+          for (int j = 0; j < 4; ++j)
+            best[j] = hide_and_fold_max(p + Index(r + j) * ld + 16 * v, lanes, hide, best[j]);
         }
         for (int j = 0; j < 4; ++j) out[r + j] = max16(best[j]);
       }
