@@ -315,6 +315,43 @@ TEST_CASE("attention kernels: transposing K or V, every width up to 20 and heigh
   }
 }
 
+TEST_CASE("attention kernels: the product tiles equal the definition (narrow outputs, odd and chunked k, both layouts of A)") {
+  Rng rng(5);
+  for (const bool transposed : {false, true}) {
+    for (int m = 1; m <= 27; m += 2) {
+      for (int n = 1; n <= 18; ++n) {
+        for (const int k : {1, 2, 3, 4, 5, 7, 8, 26, 51, 130, 257}) {
+          const int lda = (transposed ? m : k) + 3, ldb = n + 2, ldc = n + 1;
+          std::vector<float> a(std::size_t((transposed ? k : m) * lda)), b(std::size_t(k * ldb));
+          std::vector<float> c(std::size_t(m * ldc)), before;
+          for (auto* v : {&a, &b, &c})
+            for (float& x : *v) x = float(rng.normal());
+          before = c;
+          const float alpha = 0.75f, beta = (m + n) % 2 == 0 ? 0.0f : -0.5f;
+          nn::attention::detail::product<float>(transposed ? Trans::Yes : Trans::No, m, n, k, alpha, a.data(), lda,
+                                                b.data(), ldb, beta, c.data(), ldc);
+          double worst = 0.0;
+          bool untouched = true;
+          for (int i = 0; i < m; ++i) {
+            for (int j = 0; j < n; ++j) {
+              double sum = 0.0;
+              for (int p = 0; p < k; ++p)
+                sum += double(transposed ? a[std::size_t(p * lda + i)] : a[std::size_t(i * lda + p)]) *
+                       double(b[std::size_t(p * ldb + j)]);
+              const double expected = alpha * sum + beta * double(before[std::size_t(i * ldc + j)]);
+              worst = std::max(worst, std::abs(double(c[std::size_t(i * ldc + j)]) - expected));
+            }
+            untouched &= c[std::size_t(i * ldc + n)] == before[std::size_t(i * ldc + n)];
+          }
+          INFO("transposed ", transposed, ", m ", m, ", n ", n, ", k ", k);
+          CHECK(worst < 1e-4 * std::sqrt(double(k)) * 4.0);
+          CHECK(untouched);
+        }
+      }
+    }
+  }
+}
+
 TEST_CASE("attention kernels: Direct and Flash equal the definition under every mask") {
   Rng rng(21);
   SUBCASE("double, many small flash tiles, two heads") {

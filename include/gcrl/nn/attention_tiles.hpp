@@ -13,9 +13,11 @@
 
 #include <algorithm>
 #include <array>
+#include <cassert>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 #include <type_traits>
 #include <utility>
@@ -100,8 +102,110 @@ constexpr std::array<Tile, sizeof...(I)> make_tiles(std::index_sequence<I...>) n
 template <int NV>
 inline constexpr auto tiles = make_tiles<NV>(std::make_index_sequence<max_rows(NV)>{});
 
+// C[R × n] = alpha · A·B + beta·C (beta == 0: C is not read) for n ≤ 8, as in O = P·V and
+// dQ = dS·K at head dim 8, where tile<R, 1> would leave half of every vector at zero. Here lane
+// 2j accumulates the even k steps of column j and lane 2j + 1 the odd ones: B's rows p and
+// p + 1 are interleaved once per pair, and A's entries (r, p), (r, p + 1), which lie side by side
+// at a[r·ra + p·pa] (a row-major A: ra = lda, pa = 1; pack_pairs' layout: ra = 2, pa = R), are
+// broadcast as one 64-bit value, so each FMA does two steps. The lane pairs are summed at the
+// end. One or two rows keep two sets of sums, so their chains of dependent FMAs are half as long.
+template <int R>
+void pair_tile(int k, const float* a, Index ra, Index pa, const float* b, Index ldb, int n, float alpha, float beta,
+               float* c, Index ldc) noexcept {
+  constexpr int sets = R <= 2 ? 2 : 1;
+  const __mmask8 columns = __mmask8(lane_mask(n));
+  const __m512i interleave = _mm512_setr_epi32(0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15);
+  __m512 acc[sets][R];
+#pragma GCC unroll 16
+  for (int r = 0; r < R; ++r)
+    for (int s = 0; s < sets; ++s) acc[s][r] = _mm512_setzero_ps();
+  auto step_pair = [&](int set, int p) {
+    const __m256 even = _mm256_maskz_loadu_ps(columns, b + Index(p) * ldb);
+    const __m256 odd = _mm256_maskz_loadu_ps(columns, b + Index(p + 1) * ldb);
+    const __m512 bp = _mm512_permutexvar_ps(interleave, _mm512_insertf32x8(_mm512_castps256_ps512(even), odd, 1));
+#pragma GCC unroll 16
+    for (int r = 0; r < R; ++r) {
+      double two;
+      std::memcpy(&two, a + r * ra + p * pa, sizeof two);
+      acc[set][r] = _mm512_fmadd_ps(_mm512_castpd_ps(_mm512_set1_pd(two)), bp, acc[set][r]);
+    }
+  };
+  int p = 0;
+  if constexpr (sets == 2)
+    for (; p + 4 <= k; p += 4) {
+      step_pair(0, p);
+      step_pair(1, p + 2);
+    }
+  for (; p + 2 <= k; p += 2) step_pair(0, p);
+  if (p < k) {  // the last, odd step: B's row in the even lanes, zeros in the odd ones
+    const __m512 bp = _mm512_permutexvar_ps(
+        interleave, _mm512_zextps256_ps512(_mm256_maskz_loadu_ps(columns, b + Index(p) * ldb)));
+#pragma GCC unroll 16
+    for (int r = 0; r < R; ++r) acc[0][r] = _mm512_fmadd_ps(_mm512_set1_ps(a[r * ra + p * pa]), bp, acc[0][r]);
+  }
+  const __m512i evens = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 0, 2, 4, 6, 8, 10, 12, 14);
+  const __m256 alpha_v = _mm256_set1_ps(alpha), beta_v = _mm256_set1_ps(beta);
+#pragma GCC unroll 16
+  for (int r = 0; r < R; ++r) {
+    __m512 sum = acc[0][r];
+    if constexpr (sets == 2) sum = _mm512_add_ps(sum, acc[1][r]);
+    sum = _mm512_add_ps(sum, _mm512_permute_ps(sum, 0b10110001));  // lanes 2j and 2j + 1: column j
+    __m256 result = _mm256_mul_ps(_mm512_castps512_ps256(_mm512_permutexvar_ps(evens, sum)), alpha_v);
+    float* row = c + r * ldc;
+    if (beta != 0.0f) result = _mm256_fmadd_ps(beta_v, _mm256_maskz_loadu_ps(columns, row), result);
+    _mm256_mask_storeu_ps(row, columns, result);
+  }
+}
+
+using PairTile = void (*)(int, const float*, Index, Index, const float*, Index, int, float, float, float*, Index);
+
+template <std::size_t... I>
+constexpr std::array<PairTile, sizeof...(I)> make_pair_tiles(std::index_sequence<I...>) noexcept {
+  return {&pair_tile<int(I) + 1>...};
+}
+inline constexpr int pair_rows = 12;
+inline constexpr auto pair_tiles = make_pair_tiles(std::make_index_sequence<pair_rows>{});
+// Steps of a transposed A packed at a time (on the stack: pair_rows · this floats).
+inline constexpr int pair_pack_steps = 128;
+
+// Steps [0, steps) of rows [0, rows ≤ 16) of A(r, p) = a[r + p·cs] (Aᵀ of a row-major matrix,
+// as Pᵀ in dV = Pᵀ·dO), in pair_tile's layout: pair (r, p), (r, p + 1) at out[p·rows + 2r], the
+// second zero past the last step.
+inline void pack_pairs(const float* a, Index cs, int rows, int steps, float* out) noexcept {
+  const __mmask16 in = lane_mask(rows), low = lane_mask(2 * rows), high = lane_mask(2 * rows - 16);
+  const __m512i first = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+  const __m512i second = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+  for (int p = 0; p < steps; p += 2) {
+    const __m512 even = _mm512_maskz_loadu_ps(in, a + Index(p) * cs);
+    const __m512 odd = p + 1 < steps ? _mm512_maskz_loadu_ps(in, a + Index(p + 1) * cs) : _mm512_setzero_ps();
+    float* at = out + Index(p) * rows;
+    _mm512_mask_storeu_ps(at, low, _mm512_permutex2var_ps(even, first, odd));
+    if (rows > 8) _mm512_mask_storeu_ps(at + 16, high, _mm512_permutex2var_ps(even, second, odd));
+  }
+}
+
 inline void product(int m, int n, int k, float alpha, const float* a, Index rs, Index cs, const float* b, Index ldb,
                     float beta, float* c, Index ldc) noexcept {
+  // Below these depths the pairing costs more than it saves (measured at T = 2, head dim 8).
+  if (n <= 8 && k >= (cs == 1 ? 16 : 8)) {
+    for (int i0 = 0; i0 < m; i0 += pair_rows) {
+      const int rows = std::min(pair_rows, m - i0);
+      const PairTile pairs = pair_tiles[std::size_t(rows - 1)];
+      float* c_tile = c + Index(i0) * ldc;
+      if (cs == 1) {
+        pairs(k, a + i0 * rs, rs, 1, b, ldb, n, alpha, beta, c_tile, ldc);
+        continue;
+      }
+      assert(rs == 1);
+      alignas(64) float packed[pair_rows * pair_pack_steps];
+      for (int p0 = 0; p0 < k; p0 += pair_pack_steps) {
+        const int steps = std::min(pair_pack_steps, k - p0);
+        pack_pairs(a + i0 * rs + p0 * cs, cs, rows, steps, packed);
+        pairs(steps, packed, 2, rows, b + Index(p0) * ldb, ldb, n, alpha, p0 == 0 ? beta : 1.0f, c_tile, ldc);
+      }
+    }
+    return;
+  }
   for (int j0 = 0; j0 < n; j0 += 64) {
     const int width = std::min(64, n - j0), nv = (width + 15) / 16;
     const __mmask16 last = lane_mask(width - 16 * (nv - 1));

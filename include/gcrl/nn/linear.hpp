@@ -47,7 +47,12 @@ class Linear {
     const auto batch = static_cast<int>(x.rows());
     gemm<S>(Trans::Yes, Trans::No, Out, In, batch, S(1), dy.data(), Out, x.data(), In, S(1), weight_grad.data(),
             In);
-    for (int r = 0; r < batch; ++r) bias_grad += dy.row(r);
+    // The running sum lives in registers: adding each row straight into the arena would store
+    // and reload bias_grad every row (it might alias dy), a chain of store-to-load latencies.
+    // Same order of additions, so the same rounding.
+    RowVec<S, Out> sum = bias_grad;
+    for (int r = 0; r < batch; ++r) sum += dy.row(r);
+    bias_grad = sum;
     if (dx) {
       dx->resize(batch, In);
       gemm<S>(Trans::No, Trans::No, batch, In, Out, S(1), dy.data(), Out, weight.data(), In, S(0), dx->data(), In);
