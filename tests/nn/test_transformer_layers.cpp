@@ -15,6 +15,7 @@
 #include "gcrl/nn/checkpoint.hpp"
 #include "gcrl/nn/dropout.hpp"
 #include "gcrl/nn/embedding.hpp"
+#include "gcrl/nn/hash_dropout.hpp"
 #include "gcrl/nn/layer_norm.hpp"
 #include "gcrl/nn/positional_encoding.hpp"
 
@@ -175,6 +176,35 @@ TEST_CASE("Dropout: inverted scaling, identity in evaluation, seeded, gradient t
   CHECK(y.cwiseAbs().maxCoeff() == 0.0);
   none.forward(x, y, ws);
   CHECK(y == x);
+}
+
+TEST_CASE("HashDropout: every element is kept by its hash and scaled, for any length, set or added") {
+  HashDropout dropout(0.3, Rng(9));
+  const auto mask = dropout.draw();
+  REQUIRE(mask.active);
+  const std::uint32_t threshold = std::uint32_t(0.3 * 4294967296.0 + 0.5);
+  const float scale = float(1.0 / 0.7);
+  for (std::size_t n = 1; n <= 70; ++n) {
+    std::vector<float> x(n), set(n + 1, -7.0f), added(n + 1);
+    for (std::size_t i = 0; i < n; ++i) x[i] = float(i) * 0.25f + 1.0f;
+    for (std::size_t i = 0; i <= n; ++i) added[i] = float(i);
+    dropout.apply<false>(mask, x.data(), set.data(), n);
+    dropout.apply<true>(mask, x.data(), added.data(), n);
+    bool exact = true;
+    for (std::size_t i = 0; i < n; ++i) {
+      const bool keep = HashDropout::hash(mask.seed, std::uint32_t(i)) >= threshold;
+      const float expected = keep ? x[i] * scale : 0.0f;
+      exact &= set[i] == expected && added[i] == float(i) + expected;
+    }
+    INFO("n ", n);
+    CHECK(exact);
+    CHECK(set[n] == -7.0f);  // nothing written past the end
+    CHECK(added[n] == float(n));
+  }
+  std::vector<float> ones(1 << 16, 1.0f);
+  dropout.apply<false>(mask, ones.data(), ones.data(), ones.size());
+  const double kept = double(std::count(ones.begin(), ones.end(), scale)) / double(ones.size());
+  CHECK(kept == doctest::Approx(0.7).epsilon(0.01));
 }
 
 TEST_CASE("Embedding: lookup, scatter-add gradient, torch's name and a clear error out of range") {

@@ -8,6 +8,11 @@
 
 #include <cassert>
 #include <cstdint>
+#include <type_traits>
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 #include "gcrl/core/random.hpp"
 #include "gcrl/core/tensor.hpp"
@@ -59,7 +64,36 @@ class HashDropout {
     assert(mask.active);
     const S scale = S(scale_);
     const std::uint32_t seed = mask.seed, threshold = threshold_;
-    for (std::size_t i = 0; i < n; ++i) {
+    std::size_t i = 0;
+#if defined(__AVX512F__)
+    if constexpr (std::is_same_v<S, float>) {
+      // hash() on 16 positions at once, the Weyl term stepped by addition (the compiler's loop
+      // widened the index to 64 bits and multiplied it anew).
+      const __m512i lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+      __m512i weyl = _mm512_add_epi32(_mm512_mullo_epi32(lanes, _mm512_set1_epi32(int(0x9E3779B9u))),
+                                      _mm512_set1_epi32(int(seed)));
+      const __m512i step = _mm512_set1_epi32(int(16u * 0x9E3779B9u));
+      const __m512i m1 = _mm512_set1_epi32(int(0x85EBCA6Bu)), m2 = _mm512_set1_epi32(int(0xC2B2AE35u));
+      const __m512i bar = _mm512_set1_epi32(int(threshold));
+      const __m512 scale_v = _mm512_set1_ps(scale);
+      for (; i < n; i += 16) {
+        const std::size_t left = n - i;
+        const __mmask16 in = left >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << left) - 1u);
+        __m512i z = _mm512_xor_si512(weyl, _mm512_srli_epi32(weyl, 16));
+        z = _mm512_mullo_epi32(z, m1);
+        z = _mm512_xor_si512(z, _mm512_srli_epi32(z, 13));
+        z = _mm512_mullo_epi32(z, m2);
+        z = _mm512_xor_si512(z, _mm512_srli_epi32(z, 16));
+        const __mmask16 keep = in & _mm512_cmpge_epu32_mask(z, bar);
+        __m512 kept = _mm512_maskz_mul_ps(keep, _mm512_maskz_loadu_ps(keep, x + i), scale_v);
+        if constexpr (Add) kept = _mm512_add_ps(kept, _mm512_maskz_loadu_ps(in, y + i));
+        _mm512_mask_storeu_ps(y + i, in, kept);
+        weyl = _mm512_add_epi32(weyl, step);
+      }
+      return;
+    }
+#endif
+    for (; i < n; ++i) {
       const S kept = hash(seed, std::uint32_t(i)) >= threshold ? x[i] * scale : S(0);
       if constexpr (Add) {
         y[i] += kept;
