@@ -318,7 +318,7 @@ TEST_CASE("attention kernels: transposing K or V, every width up to 20 and heigh
 TEST_CASE("attention kernels: the product tiles equal the definition (narrow outputs, odd and chunked k, both layouts of A)") {
   Rng rng(5);
   for (const bool transposed : {false, true}) {
-    for (int m = 1; m <= 27; m += 2) {
+    for (int m = 1; m <= 30; ++m) {
       for (int n = 1; n <= 18; ++n) {
         for (const int k : {1, 2, 3, 4, 5, 7, 8, 26, 51, 130, 257}) {
           const int lda = (transposed ? m : k) + 3, ldb = n + 2, ldc = n + 1;

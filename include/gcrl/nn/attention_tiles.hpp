@@ -105,12 +105,11 @@ inline constexpr auto tiles = make_tiles<NV>(std::make_index_sequence<max_rows(N
 // C[R × n] = alpha · A·B + beta·C (beta == 0: C is not read) for n ≤ 8, as in O = P·V and
 // dQ = dS·K at head dim 8, where tile<R, 1> would leave half of every vector at zero. Here lane
 // 2j accumulates the even k steps of column j and lane 2j + 1 the odd ones: B's rows p and
-// p + 1 are interleaved once per pair, and A's entries (r, p), (r, p + 1), which lie side by side
-// at a[r·ra + p·pa] (a row-major A: ra = lda, pa = 1; pack_pairs' layout: ra = 2, pa = R), are
-// broadcast as one 64-bit value, so each FMA does two steps. The lane pairs are summed at the
+// p + 1 are interleaved once per pair, and A's entries (r, p), (r, p + 1), side by side in a
+// row-major A (row stride lda), are broadcast as one 64-bit value, so each FMA does two steps. The lane pairs are summed at the
 // end. One or two rows keep two sets of sums, so their chains of dependent FMAs are half as long.
 template <int R>
-void pair_tile(int k, const float* a, Index ra, Index pa, const float* b, Index ldb, int n, float alpha, float beta,
+void pair_tile(int k, const float* a, Index lda, const float* b, Index ldb, int n, float alpha, float beta,
                float* c, Index ldc) noexcept {
   constexpr int sets = R <= 2 ? 2 : 1;
   const __mmask8 columns = __mmask8(lane_mask(n));
@@ -122,11 +121,11 @@ void pair_tile(int k, const float* a, Index ra, Index pa, const float* b, Index 
   auto step_pair = [&](int set, int p) {
     const __m256 even = _mm256_maskz_loadu_ps(columns, b + Index(p) * ldb);
     const __m256 odd = _mm256_maskz_loadu_ps(columns, b + Index(p + 1) * ldb);
-    const __m512 bp = _mm512_permutexvar_ps(interleave, _mm512_insertf32x8(_mm512_castps256_ps512(even), odd, 1));
+    const __m512 bp = _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), interleave, _mm512_insertf32x8(_mm512_castps256_ps512(even), odd, 1));
 #pragma GCC unroll 16
     for (int r = 0; r < R; ++r) {
       double two;
-      std::memcpy(&two, a + r * ra + p * pa, sizeof two);
+      std::memcpy(&two, a + r * lda + p, sizeof two);
       acc[set][r] = _mm512_fmadd_ps(_mm512_castpd_ps(_mm512_set1_pd(two)), bp, acc[set][r]);
     }
   };
@@ -138,10 +137,10 @@ void pair_tile(int k, const float* a, Index ra, Index pa, const float* b, Index 
     }
   for (; p + 2 <= k; p += 2) step_pair(0, p);
   if (p < k) {  // the last, odd step: B's row in the even lanes, zeros in the odd ones
-    const __m512 bp = _mm512_permutexvar_ps(
+    const __m512 bp = _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), 
         interleave, _mm512_zextps256_ps512(_mm256_maskz_loadu_ps(columns, b + Index(p) * ldb)));
 #pragma GCC unroll 16
-    for (int r = 0; r < R; ++r) acc[0][r] = _mm512_fmadd_ps(_mm512_set1_ps(a[r * ra + p * pa]), bp, acc[0][r]);
+    for (int r = 0; r < R; ++r) acc[0][r] = _mm512_fmadd_ps(_mm512_set1_ps(a[r * lda + p]), bp, acc[0][r]);
   }
   const __m512i evens = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 0, 2, 4, 6, 8, 10, 12, 14);
   const __m256 alpha_v = _mm256_set1_ps(alpha), beta_v = _mm256_set1_ps(beta);
@@ -150,14 +149,14 @@ void pair_tile(int k, const float* a, Index ra, Index pa, const float* b, Index 
     __m512 sum = acc[0][r];
     if constexpr (sets == 2) sum = _mm512_add_ps(sum, acc[1][r]);
     sum = _mm512_add_ps(sum, _mm512_permute_ps(sum, 0b10110001));  // lanes 2j and 2j + 1: column j
-    __m256 result = _mm256_mul_ps(_mm512_castps512_ps256(_mm512_permutexvar_ps(evens, sum)), alpha_v);
+    __m256 result = _mm256_mul_ps(_mm512_castps512_ps256(_mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), evens, sum)), alpha_v);
     float* row = c + r * ldc;
     if (beta != 0.0f) result = _mm256_fmadd_ps(beta_v, _mm256_maskz_loadu_ps(columns, row), result);
     _mm256_mask_storeu_ps(row, columns, result);
   }
 }
 
-using PairTile = void (*)(int, const float*, Index, Index, const float*, Index, int, float, float, float*, Index);
+using PairTile = void (*)(int, const float*, Index, const float*, Index, int, float, float, float*, Index);
 
 template <std::size_t... I>
 constexpr std::array<PairTile, sizeof...(I)> make_pair_tiles(std::index_sequence<I...>) noexcept {
@@ -165,44 +164,81 @@ constexpr std::array<PairTile, sizeof...(I)> make_pair_tiles(std::index_sequence
 }
 inline constexpr int pair_rows = 12;
 inline constexpr auto pair_tiles = make_pair_tiles(std::make_index_sequence<pair_rows>{});
-// Steps of a transposed A packed at a time (on the stack: pair_rows · this floats).
-inline constexpr int pair_pack_steps = 128;
-
-// Steps [0, steps) of rows [0, rows ≤ 16) of A(r, p) = a[r + p·cs] (Aᵀ of a row-major matrix,
-// as Pᵀ in dV = Pᵀ·dO), in pair_tile's layout: pair (r, p), (r, p + 1) at out[p·rows + 2r], the
-// second zero past the last step.
-inline void pack_pairs(const float* a, Index cs, int rows, int steps, float* out) noexcept {
-  const __mmask16 in = lane_mask(rows), low = lane_mask(2 * rows), high = lane_mask(2 * rows - 16);
-  const __m512i first = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
-  const __m512i second = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
-  for (int p = 0; p < steps; p += 2) {
-    const __m512 even = _mm512_maskz_loadu_ps(in, a + Index(p) * cs);
-    const __m512 odd = p + 1 < steps ? _mm512_maskz_loadu_ps(in, a + Index(p + 1) * cs) : _mm512_setzero_ps();
-    float* at = out + Index(p) * rows;
-    _mm512_mask_storeu_ps(at, low, _mm512_permutex2var_ps(even, first, odd));
-    if (rows > 8) _mm512_mask_storeu_ps(at + 16, high, _mm512_permutex2var_ps(even, second, odd));
+// C[Rows × n] = alpha · A·B + beta·C for n ≤ 8 and Aᵀ of a row-major matrix (A(r, p) =
+// a[r + p·cs]), as in dV = Pᵀ·dO and dK = dSᵀ·Q at head dim 8. Here the entries side by side
+// are two rows at one k: lane 2j of sum i holds row 2i's column j and lane 2j + 1 row 2i + 1's,
+// one 64-bit broadcast of the two entries times B's row p with each entry doubled. With an odd
+// Rows the last sum's second row is zero (its entry is not read: it may lie past the matrix).
+template <int Rows>
+void row_pair_tile(int k, const float* a, Index cs, const float* b, Index ldb, int n, float alpha, float beta,
+                   float* c, Index ldc) noexcept {
+  constexpr int P = (Rows + 1) / 2;
+  constexpr bool odd = Rows % 2 == 1;
+  const __mmask8 columns = __mmask8(lane_mask(n));
+  const __m512i doubled = _mm512_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7);
+  __m512 acc[P];
+#pragma GCC unroll 12
+  for (int i = 0; i < P; ++i) acc[i] = _mm512_setzero_ps();
+  for (int p = 0; p < k; ++p) {
+    const __m512 bd =
+        _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), doubled, _mm512_zextps256_ps512(_mm256_maskz_loadu_ps(columns, b + Index(p) * ldb)));
+    const float* column = a + Index(p) * cs;
+#pragma GCC unroll 12
+    for (int i = 0; i < P; ++i) {
+      __m512 two;
+      if (odd && i == P - 1) {
+        two = _mm512_castsi512_ps(_mm512_set1_epi64(std::int64_t(std::uint32_t(_mm_cvtsi128_si32(
+            _mm_castps_si128(_mm_load_ss(column + 2 * i)))))));
+      } else {
+        double pair;
+        std::memcpy(&pair, column + 2 * i, sizeof pair);
+        two = _mm512_castpd_ps(_mm512_set1_pd(pair));
+      }
+      acc[i] = _mm512_fmadd_ps(two, bd, acc[i]);
+    }
+  }
+  // Lanes 0, 2, … (row 2i) to the low half, 1, 3, … (row 2i + 1) to the high half.
+  const __m512i split = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 1, 3, 5, 7, 9, 11, 13, 15);
+  const __m512 alpha_v = _mm512_set1_ps(alpha), beta_v = _mm512_set1_ps(beta);
+#pragma GCC unroll 12
+  for (int i = 0; i < P; ++i) {
+    __m512 result = _mm512_mul_ps(_mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), split, acc[i]), alpha_v);
+    float* row = c + Index(2 * i) * ldc;
+    const bool second = !(odd && i == P - 1);
+    if (beta != 0.0f) {
+      const __m256 low = _mm256_maskz_loadu_ps(columns, row);
+      const __m256 high = second ? _mm256_maskz_loadu_ps(columns, row + ldc) : _mm256_setzero_ps();
+      result = _mm512_fmadd_ps(beta_v, _mm512_insertf32x8(_mm512_castps256_ps512(low), high, 1), result);
+    }
+    _mm256_mask_storeu_ps(row, columns, _mm512_castps512_ps256(result));
+    if (second) _mm256_mask_storeu_ps(row + ldc, columns, _mm512_maskz_extractf32x8_ps(__mmask8(0xFF), result, 1));
   }
 }
 
+using RowPairTile = void (*)(int, const float*, Index, const float*, Index, int, float, float, float*, Index);
+
+template <std::size_t... I>
+constexpr std::array<RowPairTile, sizeof...(I)> make_row_pair_tiles(std::index_sequence<I...>) noexcept {
+  return {&row_pair_tile<int(I) + 1>...};
+}
+inline constexpr int row_pair_rows = 24;
+inline constexpr auto row_pair_tiles = make_row_pair_tiles(std::make_index_sequence<row_pair_rows>{});
+
 inline void product(int m, int n, int k, float alpha, const float* a, Index rs, Index cs, const float* b, Index ldb,
                     float beta, float* c, Index ldc) noexcept {
-  // Below these depths the pairing costs more than it saves (measured at T = 2, head dim 8).
-  if (n <= 8 && k >= (cs == 1 ? 16 : 8)) {
+  // A row-major A pairs k steps, below 16 of them the pairing costs more than it saves (measured
+  // at T = 2, head dim 8); a transposed one pairs rows.
+  if (n <= 8 && cs == 1 && k >= 16) {
     for (int i0 = 0; i0 < m; i0 += pair_rows) {
       const int rows = std::min(pair_rows, m - i0);
-      const PairTile pairs = pair_tiles[std::size_t(rows - 1)];
-      float* c_tile = c + Index(i0) * ldc;
-      if (cs == 1) {
-        pairs(k, a + i0 * rs, rs, 1, b, ldb, n, alpha, beta, c_tile, ldc);
-        continue;
-      }
-      assert(rs == 1);
-      alignas(64) float packed[pair_rows * pair_pack_steps];
-      for (int p0 = 0; p0 < k; p0 += pair_pack_steps) {
-        const int steps = std::min(pair_pack_steps, k - p0);
-        pack_pairs(a + i0 * rs + p0 * cs, cs, rows, steps, packed);
-        pairs(steps, packed, 2, rows, b + Index(p0) * ldb, ldb, n, alpha, p0 == 0 ? beta : 1.0f, c_tile, ldc);
-      }
+      pair_tiles[std::size_t(rows - 1)](k, a + i0 * rs, rs, b, ldb, n, alpha, beta, c + Index(i0) * ldc, ldc);
+    }
+    return;
+  }
+  if (n <= 8 && rs == 1) {
+    for (int i0 = 0; i0 < m; i0 += row_pair_rows) {
+      const int rows = std::min(row_pair_rows, m - i0);
+      row_pair_tiles[std::size_t(rows - 1)](k, a + i0, cs, b, ldb, n, alpha, beta, c + Index(i0) * ldc, ldc);
     }
     return;
   }
