@@ -13,7 +13,6 @@
 
 #include <algorithm>
 #include <array>
-#include <cassert>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -102,12 +101,19 @@ constexpr std::array<Tile, sizeof...(I)> make_tiles(std::index_sequence<I...>) n
 template <int NV>
 inline constexpr auto tiles = make_tiles<NV>(std::make_index_sequence<max_rows(NV)>{});
 
+// x[index[l]] in lane l. (The maskz form with a full mask: the plain one trips GCC 12's
+// -Wuninitialized on its internal undefined vector.)
+inline __m512 permute(__m512i index, __m512 x) noexcept {
+  return _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), index, x);
+}
+
 // C[R × n] = alpha · A·B + beta·C (beta == 0: C is not read) for n ≤ 8, as in O = P·V and
 // dQ = dS·K at head dim 8, where tile<R, 1> would leave half of every vector at zero. Here lane
 // 2j accumulates the even k steps of column j and lane 2j + 1 the odd ones: B's rows p and
 // p + 1 are interleaved once per pair, and A's entries (r, p), (r, p + 1), side by side in a
-// row-major A (row stride lda), are broadcast as one 64-bit value, so each FMA does two steps. The lane pairs are summed at the
-// end. One or two rows keep two sets of sums, so their chains of dependent FMAs are half as long.
+// row-major A (row stride lda), are broadcast as one 64-bit value, so each FMA does two steps.
+// The lane pairs are summed at the end. One or two rows keep two sets of sums, so their chains
+// of dependent FMAs are half as long.
 template <int R>
 void pair_tile(int k, const float* a, Index lda, const float* b, Index ldb, int n, float alpha, float beta,
                float* c, Index ldc) noexcept {
@@ -121,7 +127,7 @@ void pair_tile(int k, const float* a, Index lda, const float* b, Index ldb, int 
   auto step_pair = [&](int set, int p) {
     const __m256 even = _mm256_maskz_loadu_ps(columns, b + Index(p) * ldb);
     const __m256 odd = _mm256_maskz_loadu_ps(columns, b + Index(p + 1) * ldb);
-    const __m512 bp = _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), interleave, _mm512_insertf32x8(_mm512_castps256_ps512(even), odd, 1));
+    const __m512 bp = permute(interleave, _mm512_insertf32x8(_mm512_castps256_ps512(even), odd, 1));
 #pragma GCC unroll 16
     for (int r = 0; r < R; ++r) {
       double two;
@@ -137,8 +143,7 @@ void pair_tile(int k, const float* a, Index lda, const float* b, Index ldb, int 
     }
   for (; p + 2 <= k; p += 2) step_pair(0, p);
   if (p < k) {  // the last, odd step: B's row in the even lanes, zeros in the odd ones
-    const __m512 bp = _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), 
-        interleave, _mm512_zextps256_ps512(_mm256_maskz_loadu_ps(columns, b + Index(p) * ldb)));
+    const __m512 bp = permute(interleave, _mm512_zextps256_ps512(_mm256_maskz_loadu_ps(columns, b + Index(p) * ldb)));
 #pragma GCC unroll 16
     for (int r = 0; r < R; ++r) acc[0][r] = _mm512_fmadd_ps(_mm512_set1_ps(a[r * lda + p]), bp, acc[0][r]);
   }
@@ -149,7 +154,7 @@ void pair_tile(int k, const float* a, Index lda, const float* b, Index ldb, int 
     __m512 sum = acc[0][r];
     if constexpr (sets == 2) sum = _mm512_add_ps(sum, acc[1][r]);
     sum = _mm512_add_ps(sum, _mm512_permute_ps(sum, 0b10110001));  // lanes 2j and 2j + 1: column j
-    __m256 result = _mm256_mul_ps(_mm512_castps512_ps256(_mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), evens, sum)), alpha_v);
+    __m256 result = _mm256_mul_ps(_mm512_castps512_ps256(permute(evens, sum)), alpha_v);
     float* row = c + r * ldc;
     if (beta != 0.0f) result = _mm256_fmadd_ps(beta_v, _mm256_maskz_loadu_ps(columns, row), result);
     _mm256_mask_storeu_ps(row, columns, result);
@@ -164,6 +169,7 @@ constexpr std::array<PairTile, sizeof...(I)> make_pair_tiles(std::index_sequence
 }
 inline constexpr int pair_rows = 12;
 inline constexpr auto pair_tiles = make_pair_tiles(std::make_index_sequence<pair_rows>{});
+
 // C[Rows × n] = alpha · A·B + beta·C for n ≤ 8 and Aᵀ of a row-major matrix (A(r, p) =
 // a[r + p·cs]), as in dV = Pᵀ·dO and dK = dSᵀ·Q at head dim 8. Here the entries side by side
 // are two rows at one k: lane 2j of sum i holds row 2i's column j and lane 2j + 1 row 2i + 1's,
@@ -180,15 +186,15 @@ void row_pair_tile(int k, const float* a, Index cs, const float* b, Index ldb, i
 #pragma GCC unroll 12
   for (int i = 0; i < P; ++i) acc[i] = _mm512_setzero_ps();
   for (int p = 0; p < k; ++p) {
-    const __m512 bd =
-        _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), doubled, _mm512_zextps256_ps512(_mm256_maskz_loadu_ps(columns, b + Index(p) * ldb)));
+    const __m512 bd = permute(doubled, _mm512_zextps256_ps512(_mm256_maskz_loadu_ps(columns, b + Index(p) * ldb)));
     const float* column = a + Index(p) * cs;
 #pragma GCC unroll 12
     for (int i = 0; i < P; ++i) {
       __m512 two;
       if (odd && i == P - 1) {
-        two = _mm512_castsi512_ps(_mm512_set1_epi64(std::int64_t(std::uint32_t(_mm_cvtsi128_si32(
-            _mm_castps_si128(_mm_load_ss(column + 2 * i)))))));
+        std::uint32_t one;
+        std::memcpy(&one, column + 2 * i, sizeof one);
+        two = _mm512_castsi512_ps(_mm512_set1_epi64(std::int64_t(one)));
       } else {
         double pair;
         std::memcpy(&pair, column + 2 * i, sizeof pair);
@@ -202,7 +208,7 @@ void row_pair_tile(int k, const float* a, Index cs, const float* b, Index ldb, i
   const __m512 alpha_v = _mm512_set1_ps(alpha), beta_v = _mm512_set1_ps(beta);
 #pragma GCC unroll 12
   for (int i = 0; i < P; ++i) {
-    __m512 result = _mm512_mul_ps(_mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), split, acc[i]), alpha_v);
+    __m512 result = _mm512_mul_ps(permute(split, acc[i]), alpha_v);
     float* row = c + Index(2 * i) * ldc;
     const bool second = !(odd && i == P - 1);
     if (beta != 0.0f) {
@@ -226,7 +232,7 @@ inline constexpr auto row_pair_tiles = make_row_pair_tiles(std::make_index_seque
 
 inline void product(int m, int n, int k, float alpha, const float* a, Index rs, Index cs, const float* b, Index ldb,
                     float beta, float* c, Index ldc) noexcept {
-  // A row-major A pairs k steps, below 16 of them the pairing costs more than it saves (measured
+  // A row-major A pairs k steps (below 16 of them the pairing cost more than it saved, measured
   // at T = 2, head dim 8); a transposed one pairs rows.
   if (n <= 8 && cs == 1 && k >= 16) {
     for (int i0 = 0; i0 < m; i0 += pair_rows) {
