@@ -163,12 +163,15 @@ void pair_tile(int k, const float* a, Index lda, const float* b, Index ldb, int 
 
 using PairTile = void (*)(int, const float*, Index, const float*, Index, int, float, float, float*, Index);
 
-template <std::size_t... I>
-constexpr std::array<PairTile, sizeof...(I)> make_pair_tiles(std::index_sequence<I...>) noexcept {
-  return {&pair_tile<int(I) + 1>...};
+// {tile_of(1), …, tile_of(N)}: a table of one tile template's row counts 1…N.
+template <class Tile, std::size_t... I, class TileOf>
+constexpr std::array<Tile, sizeof...(I)> tile_table(TileOf tile_of, std::index_sequence<I...>) noexcept {
+  return {tile_of(std::integral_constant<int, int(I) + 1>{})...};
 }
+
 inline constexpr int pair_rows = 12;
-inline constexpr auto pair_tiles = make_pair_tiles(std::make_index_sequence<pair_rows>{});
+inline constexpr auto pair_tiles =
+    tile_table<PairTile>([](auto rows) { return &pair_tile<rows()>; }, std::make_index_sequence<pair_rows>{});
 
 // C[Rows × n] = alpha · A·B + beta·C for n ≤ 8 and Aᵀ of a row-major matrix (A(r, p) =
 // a[r + p·cs]), as in dV = Pᵀ·dO and dK = dSᵀ·Q at head dim 8. Here the entries side by side
@@ -223,12 +226,9 @@ void row_pair_tile(int k, const float* a, Index cs, const float* b, Index ldb, i
 
 using RowPairTile = void (*)(int, const float*, Index, const float*, Index, int, float, float, float*, Index);
 
-template <std::size_t... I>
-constexpr std::array<RowPairTile, sizeof...(I)> make_row_pair_tiles(std::index_sequence<I...>) noexcept {
-  return {&row_pair_tile<int(I) + 1>...};
-}
 inline constexpr int row_pair_rows = 24;
-inline constexpr auto row_pair_tiles = make_row_pair_tiles(std::make_index_sequence<row_pair_rows>{});
+inline constexpr auto row_pair_tiles = tile_table<RowPairTile>([](auto rows) { return &row_pair_tile<rows()>; },
+                                                               std::make_index_sequence<row_pair_rows>{});
 
 inline void product(int m, int n, int k, float alpha, const float* a, Index rs, Index cs, const float* b, Index ldb,
                     float beta, float* c, Index ldc) noexcept {
