@@ -315,7 +315,7 @@ TEST_CASE("attention kernels: transposing K or V, every width up to 20 and heigh
   }
 }
 
-TEST_CASE("attention kernels: the product tiles equal the definition (narrow outputs, odd and chunked k, both layouts of A)") {
+TEST_CASE("attention kernels: the product tiles equal the definition (narrow outputs, odd and long k, both layouts of A)") {
   Rng rng(5);
   for (const bool transposed : {false, true}) {
     for (int m = 1; m <= 30; ++m) {
