@@ -551,28 +551,77 @@ TEST_CASE("attention dropout: the vectorised mask is the scalar hash's, for any 
   }
 }
 
-TEST_CASE("attention softmax: the row max of rows sharing a mask equals the row-by-row max, masking included") {
-  Rng rng(31);
-  const int ld = 72;
-  for (int cols : {1, 7, 16, 17, 26, 33, 48, 63, 64, 65, 70})
-    for (int rows : {1, 3, 4, 5, 9}) {
-      const int end = int(rng.below(std::uint64_t(cols) + 2));  // 0 … cols + 1
-      std::vector<std::uint8_t> padding(static_cast<std::size_t>(cols));
+#if defined(__AVX512F__)
+// Rows of scores (row stride ld) with their own ends (0 … cols + 1) and a padding mask shared
+// by all, as the grouped softmax steps see them.
+struct ScoreRows {
+  int rows, cols, ld = 72;
+  std::vector<float> scores;
+  std::vector<int> ends;
+  std::vector<std::uint8_t> padding;
+  ScoreRows(Rng& rng, int rows_, int cols_, bool padded) : rows(rows_), cols(cols_) {
+    scores.resize(std::size_t(rows) * std::size_t(ld));
+    for (auto& x : scores) x = float(rng.normal());
+    for (int r = 0; r < rows; ++r) ends.push_back(int(rng.below(std::uint64_t(cols) + 2)));
+    if (padded) {
+      padding.resize(std::size_t(cols));
       for (auto& p : padding) p = rng.below(4) == 0 ? 1 : 0;
-      for (const std::uint8_t* mask : {static_cast<const std::uint8_t*>(nullptr), static_cast<const std::uint8_t*>(padding.data())}) {
-        std::vector<float> together(std::size_t(rows) * ld), alone;
-        for (auto& x : together) x = float(rng.normal());
-        alone = together;
-        std::vector<float> maxima(static_cast<std::size_t>(rows));
-        attention::detail::mask_rows_max(together.data(), ld, rows, cols, end, mask, maxima.data());
+    }
+  }
+  const std::uint8_t* mask() const { return padding.empty() ? nullptr : padding.data(); }
+  std::uint64_t hidden(int r) const {
+    return attention::detail::hidden_columns(std::clamp(ends[std::size_t(r)], 0, cols), mask(), nullptr);
+  }
+  float* row(std::vector<float>& values, int r) const { return values.data() + std::size_t(r) * std::size_t(ld); }
+};
+
+TEST_CASE("attention softmax: the row maxima taken four rows at a time equal the row-by-row max, masking included") {
+  Rng rng(31);
+  for (int cols : {1, 2, 7, 16, 17, 26, 33, 48, 63, 64})
+    for (int rows : {1, 2, 3, 4, 5, 6, 7, 9})
+      for (bool padded : {false, true}) {
+        const ScoreRows s(rng, rows, cols, padded);
+        std::vector<float> together = s.scores, alone = s.scores, maxima(static_cast<std::size_t>(rows));
+        attention::detail::masked_rows_max(together.data(), s.ld, rows, cols, [&](int r) { return s.hidden(r); },
+                                           maxima.data());
         for (int r = 0; r < rows; ++r) {
-          const float expected = attention::detail::mask_row_max(alone.data() + std::size_t(r) * ld, cols, end, mask, nullptr);
+          const float expected = attention::detail::mask_row_max(s.row(alone, r), cols, s.ends[std::size_t(r)], s.mask(), nullptr);
           CHECK(maxima[std::size_t(r)] == expected);
         }
         CHECK(together == alone);  // the same entries set to −∞, nothing past cols touched
       }
-    }
 }
+
+TEST_CASE("attention softmax: the one-pass softmax of narrow rows is bitwise the three-pass one") {
+  Rng rng(32);
+  int fully_hidden = 0;
+  for (int cols = 1; cols <= 16; ++cols)
+    for (int rows : {1, 2, 3, 4, 5, 6, 7, 9})
+      for (bool padded : {false, true}) {
+        ScoreRows s(rng, rows, cols, padded);
+        for (int r = 0; r < rows; r += 3) s.scores[std::size_t(r) * std::size_t(s.ld)] *= 60.0f;  // large scores too
+        std::vector<float> fused = s.scores, passes = s.scores, maxima(std::size_t(rows) + 1), sums(maxima.size());
+        attention::detail::softmax_narrow_rows(fused.data(), s.ld, rows, cols, [&](int r) { return s.hidden(r); });
+        for (int r = 0; r < rows; ++r)
+          maxima[std::size_t(r)] = attention::detail::mask_row_max(s.row(passes, r), cols, s.ends[std::size_t(r)], s.mask(), nullptr);
+        attention::detail::exp_rows(passes.data(), s.ld, rows, cols, maxima.data(), sums.data());
+        for (int r = 0; r < rows; ++r) {
+          if (sums[std::size_t(r)] == 0.0f) {
+            ++fully_hidden;
+          } else {
+            attention::detail::scale_row(s.row(passes, r), cols, 1.0f / sums[std::size_t(r)]);
+          }
+        }
+        CHECK(fused == passes);  // bitwise, hidden entries zero, nothing past cols touched
+        for (int r = 0; r < rows; ++r) {
+          float total = 0.0f;
+          for (int c = 0; c < cols; ++c) total += s.row(fused, r)[c];
+          CHECK((total == 0.0f || std::abs(total - 1.0f) < 1e-5f));
+        }
+      }
+  CHECK(fully_hidden > 10);  // the all-hidden rows were exercised
+}
+#endif
 
 TEST_CASE("attention masks: a hidden key or value changes nothing; causal never looks ahead") {
   Rng rng(26);

@@ -177,14 +177,50 @@ struct ItemKeys {
     return mask_row_max(row, cols, visible, padding != nullptr ? padding + j0 : nullptr,
                         boolean != nullptr ? boolean + j0 : nullptr);
   }
-  // row_max for query rows [i0, i0 + rows) of a block (row stride ld), into out[0, rows).
-  void rows_max(int i0, int rows, int j0, int cols, S* p, Index ld, S* out) const noexcept {
-    if (mask->causal || !mask->boolean.empty()) {  // each row its own mask
-      for (int r = 0; r < rows; ++r) out[r] = row_max(i0 + r, j0, cols, p + Index(r) * ld);
+#if defined(__AVX512F__)
+  // For keys [j0, j0 + cols), cols ≤ 64:
+  // Calls step(hidden_of) with a function of r giving, as bits, the keys hidden from query
+  // i0 + r (a constant one when the rows share one mask).
+  template <class Step>
+  void with_hidden(int i0, int j0, int cols, Step&& step) const noexcept {
+    const std::uint8_t* padding = index != nullptr ? nullptr : mask->padding_row(b, tk);
+    if (padding != nullptr) padding += j0;
+    if (!mask->causal && mask->boolean.empty()) {
+      const std::uint64_t shared = hidden_columns(std::clamp(end(i0) - j0, 0, cols), padding, nullptr);
+      step([shared](int) noexcept { return shared; });
       return;
     }
-    const std::uint8_t* padding = index != nullptr ? nullptr : mask->padding_row(b, tk);
-    mask_rows_max(p, ld, rows, cols, end(i0) - j0, padding != nullptr ? padding + j0 : nullptr, out);
+    step([&](int r) noexcept {
+      const std::uint8_t* boolean = index != nullptr ? nullptr : mask->boolean_row(i0 + r, tk);
+      return hidden_columns(std::clamp(end(i0 + r) - j0, 0, cols), padding, boolean != nullptr ? boolean + j0 : nullptr);
+    });
+  }
+#endif
+  // row_max for query rows [i0, i0 + rows) of a block (row stride ld), into out[0, rows).
+  void rows_max(int i0, int rows, int j0, int cols, S* p, Index ld, S* out) const noexcept {
+#if defined(__AVX512F__)
+    if constexpr (std::is_same_v<S, float>) {
+      if (cols <= 64) {
+        return with_hidden(i0, j0, cols, [&](auto&& hidden_of) { masked_rows_max(p, ld, rows, cols, hidden_of, out); });
+      }
+    }
+#endif
+    for (int r = 0; r < rows; ++r) out[r] = row_max(i0 + r, j0, cols, p + Index(r) * ld);
+  }
+  // The softmax over keys [0, cols) of query rows [i0, i0 + rows), in place (hidden keys and
+  // fully hidden rows get zeros); row_max and row_sum: tq-sized scratch.
+  void softmax(int i0, int rows, int cols, S* p, Index ld, S* row_max, S* row_sum) const noexcept {
+#if defined(__AVX512F__)
+    if constexpr (std::is_same_v<S, float>) {
+      if (cols <= 16) {
+        return with_hidden(i0, 0, cols, [&](auto&& hidden_of) { softmax_narrow_rows(p, ld, rows, cols, hidden_of); });
+      }
+    }
+#endif
+    rows_max(i0, rows, 0, cols, p, ld, row_max);
+    exp_rows(p, ld, rows, cols, row_max, row_sum);  // a fully hidden row: zeros
+    for (int r = 0; r < rows; ++r)
+      if (row_sum[r] != S(0)) scale_row(p + Index(r) * ld, cols, S(1) / row_sum[r]);
   }
   // Original positions of keys j0 …, for the dropout bits (null: the identity).
   const S* columns(int j0) const { return index != nullptr ? index + j0 : nullptr; }
@@ -303,13 +339,8 @@ void forward(const Problem<S>& problem, AttentionAlgorithm algorithm, S* o, int 
         }
         detail::product<S>(Trans::No, rows, cols, dh, scale, q + Index(i0) * problem.ldq, problem.ldq, kt, ldt, S(0),
                            p_block, tk);
-        // Row by row each step is a chain of dependent vector operations; pass by pass (and
-        // four rows at a time in rows_max and exp_rows) the rows' chains overlap.
         for (int r = 0; r < rows; ++r) std::fill(p_block + Index(r) * tk + cols, p_block + Index(r) * tk + tk, S(0));
-        keys.rows_max(i0, rows, 0, cols, p_block, tk, row_max);
-        detail::exp_rows(p_block, tk, rows, cols, row_max, row_sum);  // a fully hidden row: zeros
-        for (int r = 0; r < rows; ++r)
-          if (row_sum[r] != S(0)) detail::scale_row(p_block + Index(r) * tk, cols, S(1) / row_sum[r]);
+        keys.softmax(i0, rows, cols, p_block, tk, row_max, row_sum);
         const S* weights = p_block;
         if (dropout.active) {
           dropout.apply_and_mark(p_block, tk, dropped, tk, rows, cols, item, i0, 0, tq, tk, keys.columns(0));
@@ -341,8 +372,8 @@ void forward(const Problem<S>& problem, AttentionAlgorithm algorithm, S* o, int 
         const int cols = std::min(bk, visible - j0);
         detail::product<S>(Trans::No, rows, cols, dh, scale, q + Index(i0) * problem.ldq, problem.ldq, kt + j0, ldt,
                            S(0), s, bk);
-        for (int r = 0; r < rows; ++r)
-          tile_max[r] = std::max(running_max[r], keys.row_max(i0 + r, j0, cols, s + Index(r) * bk));
+        keys.rows_max(i0, rows, j0, cols, s, bk, tile_max);
+        for (int r = 0; r < rows; ++r) tile_max[r] = std::max(running_max[r], tile_max[r]);
         detail::exp_rows(s, bk, rows, cols, tile_max, tile_sum);  // nothing visible yet: zeros
         for (int r = 0; r < rows; ++r) {
           const S new_max = tile_max[r];
@@ -498,7 +529,7 @@ void backward(const Problem<S>& problem, AttentionAlgorithm algorithm, const S* 
         if (keys.block_end(i0, rows) <= j0) continue;  // the whole tile is hidden
         const S* q_tile = q + Index(i0) * problem.ldq;
         detail::product<S>(Trans::No, rows, cols, dh, scale, q_tile, problem.ldq, kt + j0, ldt, S(0), p, bk);
-        for (int r = 0; r < rows; ++r) keys.row_max(i0 + r, j0, cols, p + Index(r) * bk);
+        keys.rows_max(i0, rows, j0, cols, p, bk, unused_sums);  // (only the masking is needed)
         detail::exp_rows(p, bk, rows, cols, lse + i0, unused_sums);  // P = e^(S − lse); hidden rows: zeros
         const S* weights = p;
         if (dropout.active) {

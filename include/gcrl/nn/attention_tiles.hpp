@@ -435,7 +435,13 @@ void exp_rows(S* p, int ld, int rows, int n, const S* shift, S* sums) noexcept {
   if constexpr (std::is_same_v<S, float>) {
     int r = 0;
     for (; r + 4 <= rows; r += 4) exp_rows_group<4>(p + Index(r) * ld, ld, n, shift + r, sums + r);
-    for (; r < rows; ++r) exp_rows_group<1>(p + Index(r) * ld, ld, n, shift + r, sums + r);
+    float* rest = p + Index(r) * ld;
+    switch (rows - r) {  // the last one to three rows together too
+      case 3: exp_rows_group<3>(rest, ld, n, shift + r, sums + r); break;
+      case 2: exp_rows_group<2>(rest, ld, n, shift + r, sums + r); break;
+      case 1: exp_rows_group<1>(rest, ld, n, shift + r, sums + r); break;
+      default: break;
+    }
     return;
   }
 #endif
@@ -527,33 +533,106 @@ S mask_row_max(S* row, int cols, int end, const std::uint8_t* padding, const std
   return best;
 }
 
-// mask_row_max over `rows` rows (row stride ld) that share one mask, writing each row's max
-// to out[r]. One row's max is a chain of dependent steps ending in a horizontal reduction; at
-// 20–60 keys that chain is the cost, so four rows go at a time, their chains overlapping, and
-// the hidden columns are found once for all of them.
-template <class S>
-void mask_rows_max(S* p, Index ld, int rows, int cols, int end, const std::uint8_t* padding, S* out) noexcept {
-  int r = 0;
 #if defined(__AVX512F__)
-  if constexpr (std::is_same_v<S, float>) {
-    if (cols <= 64) {
-      const std::uint64_t hidden = hidden_columns(std::clamp(end, 0, cols), padding, nullptr);
-      const __m512 minus_infinity = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
-      for (; r + 4 <= rows; r += 4) {
-        __m512 best[4] = {minus_infinity, minus_infinity, minus_infinity, minus_infinity};
-        for (int v = 0; v * 16 < cols; ++v) {
-          const __mmask16 lanes = avx512::lane_mask(cols - v * 16), hide = __mmask16(hidden >> (16 * v));
+// The sum and the max of the first `lanes` lanes in every one of them, where the lanes past
+// them hold 0 (sum) or −∞ (max): the pairings of sum16 and max16, in their order, less the
+// steps whose partners are all past `lanes` (adding 0 or taking the max with −∞ changes
+// nothing), so the results are bitwise theirs.
+template <class Combine>
+__m512 all_lanes(__m512 v, int lanes, Combine combine) noexcept {
+  if (lanes > 8) v = combine(v, _mm512_shuffle_f32x4(v, v, _MM_SHUFFLE(1, 0, 3, 2)));
+  if (lanes > 4) v = combine(v, _mm512_shuffle_f32x4(v, v, _MM_SHUFFLE(2, 3, 0, 1)));
+  if (lanes > 2) v = combine(v, _mm512_permute_ps(v, _MM_SHUFFLE(1, 0, 3, 2)));
+  if (lanes > 1) v = combine(v, _mm512_permute_ps(v, _MM_SHUFFLE(2, 3, 0, 1)));
+  return v;
+}
+inline __m512 all_lanes_sum(__m512 v, int lanes) noexcept {
+  return all_lanes(v, lanes, [](__m512 a, __m512 b) { return _mm512_add_ps(a, b); });
+}
+inline __m512 all_lanes_max(__m512 v, int lanes) noexcept {
+  return all_lanes(v, lanes, [](__m512 a, __m512 b) { return _mm512_max_ps(a, b); });
+}
+
+// The softmax, in place, of G rows (row stride ld) of at most 16 columns, row j hiding the
+// columns hidden[j]: each row is one vector, loaded and stored once, where the masked max,
+// exp_rows and the scaling make three passes. The same operations in the same order as
+// those three, so the weights are bitwise theirs. A fully hidden row becomes zeros.
+template <int G>
+void softmax_narrow_group(float* p, Index ld, int cols, const std::uint64_t* hidden) noexcept {
+  const __mmask16 lanes = avx512::lane_mask(cols);
+  const __m512 minus_infinity = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  __m512 x[G], e[G];
 #pragma GCC unroll 4
-          for (int j = 0; j < 4; ++j)
-            best[j] = hide_and_fold_max(p + Index(r + j) * ld + 16 * v, lanes, hide, best[j]);
-        }
-        for (int j = 0; j < 4; ++j) out[r + j] = max16(best[j]);
-      }
+  for (int j = 0; j < G; ++j)
+    x[j] = _mm512_mask_loadu_ps(minus_infinity, lanes & ~__mmask16(hidden[j]), p + Index(j) * ld);
+#pragma GCC unroll 4
+  for (int j = 0; j < G; ++j) {
+    const __m512 best = all_lanes_max(x[j], cols);
+    const __m512 shift = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(best, minus_infinity, _CMP_NEQ_UQ), best);
+    e[j] = exp16(_mm512_sub_ps(x[j], shift));
+  }
+#pragma GCC unroll 4
+  for (int j = 0; j < G; ++j) {
+    const __m512 sum = all_lanes_sum(e[j], cols);
+    const __mmask16 any = _mm512_cmp_ps_mask(sum, _mm512_setzero_ps(), _CMP_NEQ_UQ);
+    const __m512 scaled = _mm512_mask_mul_ps(e[j], any, e[j], _mm512_div_ps(_mm512_set1_ps(1.0f), sum));
+    _mm512_mask_storeu_ps(p + Index(j) * ld, lanes, scaled);
+  }
+}
+
+// softmax_narrow_group over `rows` rows of at most 16 columns, row r hiding hidden_of(r).
+template <class HiddenOf>
+void softmax_narrow_rows(float* p, Index ld, int rows, int cols, HiddenOf&& hidden_of) noexcept {
+  std::uint64_t hidden[4];
+  for (int r = 0; r < rows; r += 4) {
+    const int group = std::min(4, rows - r);
+    for (int j = 0; j < group; ++j) hidden[j] = hidden_of(r + j);
+    float* at = p + Index(r) * ld;
+    switch (group) {
+      case 4: softmax_narrow_group<4>(at, ld, cols, hidden); break;
+      case 3: softmax_narrow_group<3>(at, ld, cols, hidden); break;
+      case 2: softmax_narrow_group<2>(at, ld, cols, hidden); break;
+      default: softmax_narrow_group<1>(at, ld, cols, hidden); break;
     }
   }
-#endif
-  for (; r < rows; ++r) out[r] = mask_row_max(p + Index(r) * ld, cols, end, padding, nullptr);
 }
+
+// The masked max of G rows (row stride ld, at most 64 columns), row j with hidden columns
+// hidden[j], into out[0, G). One row's max is a chain of dependent steps ending in a
+// horizontal reduction; at 2–60 keys that chain is the cost, so the G chains go together.
+template <int G>
+void masked_max_group(float* p, Index ld, int cols, const std::uint64_t* hidden, float* out) noexcept {
+  __m512 best[G];
+#pragma GCC unroll 4
+  for (int j = 0; j < G; ++j) best[j] = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  for (int v = 0; v * 16 < cols; ++v) {
+    const __mmask16 lanes = avx512::lane_mask(cols - v * 16);
+#pragma GCC unroll 4
+    for (int j = 0; j < G; ++j)
+      best[j] = hide_and_fold_max(p + Index(j) * ld + 16 * v, lanes, __mmask16(hidden[j] >> (16 * v)), best[j]);
+  }
+#pragma GCC unroll 4
+  for (int j = 0; j < G; ++j) out[j] = max16(best[j]);
+}
+
+// masked_max_group over `rows` rows of at most 64 columns, row r hiding hidden_of(r): four
+// at a time, and the last one to three together.
+template <class HiddenOf>
+void masked_rows_max(float* p, Index ld, int rows, int cols, HiddenOf&& hidden_of, float* out) noexcept {
+  std::uint64_t hidden[4];
+  for (int r = 0; r < rows; r += 4) {
+    const int group = std::min(4, rows - r);
+    for (int j = 0; j < group; ++j) hidden[j] = hidden_of(r + j);
+    float* at = p + Index(r) * ld;
+    switch (group) {
+      case 4: masked_max_group<4>(at, ld, cols, hidden, out + r); break;
+      case 3: masked_max_group<3>(at, ld, cols, hidden, out + r); break;
+      case 2: masked_max_group<2>(at, ld, cols, hidden, out + r); break;
+      default: masked_max_group<1>(at, ld, cols, hidden, out + r); break;
+    }
+  }
+}
+#endif
 
 // ---- dropout bits ------------------------------------------------------------------------
 
