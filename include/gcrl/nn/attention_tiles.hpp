@@ -378,30 +378,6 @@ inline float max16(__m512 v) noexcept {
 }
 #endif
 
-// row[j] = e^(row[j] − shift) for j < n; returns their sum. −∞ entries give 0.
-template <class S>
-S exp_shifted(S* row, int n, S shift) noexcept {
-#if defined(__AVX512F__)
-  if constexpr (std::is_same_v<S, float>) {
-    const __m512 s = _mm512_set1_ps(shift);
-    __m512 sum = _mm512_setzero_ps();
-    for (int j = 0; j < n; j += 16) {
-      const __mmask16 m = n - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - j)) - 1u);
-      const __m512 e = _mm512_maskz_mov_ps(m, exp16(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, row + j), s)));
-      _mm512_mask_storeu_ps(row + j, m, e);
-      sum = _mm512_add_ps(sum, e);
-    }
-    return sum16(sum);
-  }
-#endif
-  S sum = 0;
-  for (int j = 0; j < n; ++j) {
-    row[j] = std::exp(row[j] - shift);
-    sum += row[j];
-  }
-  return sum;
-}
-
 #if defined(__AVX512F__)
 // exp_rows for G rows at once: their dependency chains interleave.
 template <int G>
@@ -413,7 +389,7 @@ void exp_rows_group(float* p, Index ld, int n, const float* shift, float* sums) 
     acc[g] = _mm512_setzero_ps();
   }
   for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = n - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - j)) - 1u);
+    const __mmask16 m = avx512::lane_mask(n - j);
 #pragma GCC unroll 4
     for (int g = 0; g < G; ++g) {
       float* at = p + g * ld + j;
