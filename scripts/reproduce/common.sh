@@ -6,7 +6,8 @@
 # docs/runs/ENV-POLICY-SEED (a few KB, committed), so a figure can be redrawn and a table checked
 # on a machine that never ran it; the scripts plot from there. Collection after the random phase
 # samples the softmax, as the report's transformer runs did ("explore"); COLLECTION=greedy
-# overrides.
+# overrides. A script that runs fewer steps than the report sets `tag` (e.g. tag=300k): its
+# folders are then ENV-TAG-POLICY-SEED, apart from the full-length runs.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
 gcsl=${GCSL:-$root/build/examples/gcsl}
@@ -16,7 +17,7 @@ collection=${COLLECTION:-sample}
 [[ -x "$gcsl" ]] || { echo "build gcsl first: scripts/test (or cmake --build build --target gcsl)" >&2; exit 1; }
 
 run_one() {  # env steps eval_every policy seed
-  local out="$root/runs/reproduce/$1-$4-$5"
+  local out="$root/runs/reproduce/$1${tag:+-$tag}-$4-$5"
   if [[ -f "$out/summary.json" ]]; then keep_record "$out"; return 0; fi
   if [[ -f "$out/checkpoint.safetensors" ]]; then
     "$gcsl" --resume "$out" --quiet > "$out.log" 2>&1
