@@ -40,6 +40,18 @@ constexpr std::size_t pad(std::size_t n) {
   return (n + line - 1) / line * line;
 }
 
+#if defined(__AVX512F__)
+// The two halves of a vector. (The plain casts and extracts, _mm512_reduce_add_ps and the
+// unmasked permutes trip GCC 12's -Wuninitialized on their internal _mm*_undefined_*: bug
+// 105593. The maskz forms with a full mask compile to the same instructions and do not.)
+inline __m256 low_half(__m512 v) noexcept {
+  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 0));
+}
+inline __m256 high_half(__m512 v) noexcept {
+  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 1));
+}
+#endif
+
 // ---- products ----------------------------------------------------------------------------
 
 #if defined(__AVX512F__)
@@ -153,8 +165,8 @@ void pair_tile(int k, const float* a, Index lda, const float* b, Index ldb, int 
   for (int r = 0; r < R; ++r) {
     __m512 sum = acc[0][r];
     if constexpr (sets == 2) sum = _mm512_add_ps(sum, acc[1][r]);
-    sum = _mm512_add_ps(sum, _mm512_permute_ps(sum, 0b10110001));  // lanes 2j and 2j + 1: column j
-    __m256 result = _mm256_mul_ps(_mm512_castps512_ps256(permute(evens, sum)), alpha_v);
+    sum = _mm512_add_ps(sum, _mm512_maskz_permute_ps(0xFFFF, sum, 0b10110001));  // lanes 2j and 2j + 1: column j
+    __m256 result = _mm256_mul_ps(low_half(permute(evens, sum)), alpha_v);
     float* row = c + r * ldc;
     if (beta != 0.0f) result = _mm256_fmadd_ps(beta_v, _mm256_maskz_loadu_ps(columns, row), result);
     _mm256_mask_storeu_ps(row, columns, result);
@@ -219,7 +231,7 @@ void row_pair_tile(int k, const float* a, Index cs, const float* b, Index ldb, i
       const __m256 high = second ? _mm256_maskz_loadu_ps(columns, row + ldc) : _mm256_setzero_ps();
       result = _mm512_fmadd_ps(beta_v, _mm512_insertf32x8(_mm512_castps256_ps512(low), high, 1), result);
     }
-    _mm256_mask_storeu_ps(row, columns, _mm512_castps512_ps256(result));
+    _mm256_mask_storeu_ps(row, columns, low_half(result));
     if (second) _mm256_mask_storeu_ps(row + ldc, columns, _mm512_maskz_extractf32x8_ps(__mmask8(0xFF), result, 1));
   }
 }
@@ -343,7 +355,8 @@ void transpose(const S* src, int rows, int cols, int lds, S* dst, int ldd) noexc
 inline __m512 exp16(__m512 x) noexcept {
   const __mmask16 kept = _mm512_cmp_ps_mask(x, _mm512_set1_ps(-87.33654f), _CMP_NLT_UQ);
   const __m512 log2e = _mm512_set1_ps(1.44269504088896341f);
-  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, log2e), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  const __m512 n =
+      _mm512_maskz_roundscale_ps(0xFFFF, _mm512_mul_ps(x, log2e), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
   const __m512 f = _mm512_fmsub_ps(x, log2e, n);
   __m512 p = _mm512_set1_ps(1.3268215116e-3f);
   p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(9.6715111285e-3f));
@@ -354,14 +367,7 @@ inline __m512 exp16(__m512 x) noexcept {
   return _mm512_maskz_scalef_ps(kept, p, n);
 }
 
-// The sum and the max of the 16 lanes. (_mm512_reduce_add_ps and _max_ps trip GCC 12's
-// -Wuninitialized on their internal _mm256_undefined_pd; the maskz extract does not.)
-inline __m256 low_half(__m512 v) noexcept {
-  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 0));
-}
-inline __m256 high_half(__m512 v) noexcept {
-  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 1));
-}
+// The sum and the max of the 16 lanes.
 inline float sum16(__m512 v) noexcept {
   const __m256 s = _mm256_add_ps(low_half(v), high_half(v));
   __m128 t = _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
@@ -516,10 +522,10 @@ S mask_row_max(S* row, int cols, int end, const std::uint8_t* padding, const std
 // nothing), so the results are bitwise theirs.
 template <class Combine>
 __m512 all_lanes(__m512 v, int lanes, Combine combine) noexcept {
-  if (lanes > 8) v = combine(v, _mm512_shuffle_f32x4(v, v, _MM_SHUFFLE(1, 0, 3, 2)));
-  if (lanes > 4) v = combine(v, _mm512_shuffle_f32x4(v, v, _MM_SHUFFLE(2, 3, 0, 1)));
-  if (lanes > 2) v = combine(v, _mm512_permute_ps(v, _MM_SHUFFLE(1, 0, 3, 2)));
-  if (lanes > 1) v = combine(v, _mm512_permute_ps(v, _MM_SHUFFLE(2, 3, 0, 1)));
+  if (lanes > 8) v = combine(v, _mm512_maskz_shuffle_f32x4(0xFFFF, v, v, _MM_SHUFFLE(1, 0, 3, 2)));
+  if (lanes > 4) v = combine(v, _mm512_maskz_shuffle_f32x4(0xFFFF, v, v, _MM_SHUFFLE(2, 3, 0, 1)));
+  if (lanes > 2) v = combine(v, _mm512_maskz_permute_ps(0xFFFF, v, _MM_SHUFFLE(1, 0, 3, 2)));
+  if (lanes > 1) v = combine(v, _mm512_maskz_permute_ps(0xFFFF, v, _MM_SHUFFLE(2, 3, 0, 1)));
   return v;
 }
 inline __m512 all_lanes_sum(__m512 v, int lanes) noexcept {
