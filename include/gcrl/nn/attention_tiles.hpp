@@ -41,15 +41,8 @@ constexpr std::size_t pad(std::size_t n) {
 }
 
 #if defined(__AVX512F__)
-// The two halves of a vector. (The plain casts and extracts, _mm512_reduce_add_ps and the
-// unmasked permutes trip GCC 12's -Wuninitialized on their internal _mm*_undefined_*: bug
-// 105593. The maskz forms with a full mask compile to the same instructions and do not.)
-inline __m256 low_half(__m512 v) noexcept {
-  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 0));
-}
-inline __m256 high_half(__m512 v) noexcept {
-  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 1));
-}
+using gcrl::nn::detail::avx512::high_half, gcrl::nn::detail::avx512::low_half, gcrl::nn::detail::avx512::max16,
+    gcrl::nn::detail::avx512::sum16;
 #endif
 
 // ---- products ----------------------------------------------------------------------------
@@ -367,21 +360,6 @@ inline __m512 exp16(__m512 x) noexcept {
   return _mm512_maskz_scalef_ps(kept, p, n);
 }
 
-// The sum and the max of the 16 lanes.
-inline float sum16(__m512 v) noexcept {
-  const __m256 s = _mm256_add_ps(low_half(v), high_half(v));
-  __m128 t = _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
-  t = _mm_add_ps(t, _mm_movehl_ps(t, t));
-  t = _mm_add_ss(t, _mm_movehdup_ps(t));
-  return _mm_cvtss_f32(t);
-}
-inline float max16(__m512 v) noexcept {
-  const __m256 s = _mm256_max_ps(low_half(v), high_half(v));
-  __m128 t = _mm_max_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
-  t = _mm_max_ps(t, _mm_movehl_ps(t, t));
-  t = _mm_max_ss(t, _mm_movehdup_ps(t));
-  return _mm_cvtss_f32(t);
-}
 #endif
 
 #if defined(__AVX512F__)

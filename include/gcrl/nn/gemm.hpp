@@ -164,6 +164,33 @@ inline __mmask16 lane_mask(int count) noexcept {
   return count >= lanes ? __mmask16(0xFFFF) : count <= 0 ? __mmask16(0) : __mmask16((1u << count) - 1u);
 }
 
+// The two halves of a vector, and the sum and the max of its 16 lanes (sum16 pairs the lanes
+// as _mm512_reduce_add_ps does, in the same order, so its sums are bitwise that one's). GCC
+// 12 warns -Wuninitialized on every unmasked cast, extract, unpack, shuffle and permute and on
+// _mm512_reduce_add_ps, through their internal _mm*_undefined_* (bug 105593); their maskz
+// forms with a full mask compile to the same instructions and do not warn, so this file and
+// its users take those.
+inline __m256 low_half(__m512 v) noexcept {
+  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 0));
+}
+inline __m256 high_half(__m512 v) noexcept {
+  return _mm256_castpd_ps(_mm512_maskz_extractf64x4_pd(0xFF, _mm512_castps_pd(v), 1));
+}
+inline float sum16(__m512 v) noexcept {
+  const __m256 s = _mm256_add_ps(low_half(v), high_half(v));
+  __m128 t = _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
+  t = _mm_add_ps(t, _mm_movehl_ps(t, t));
+  t = _mm_add_ss(t, _mm_movehdup_ps(t));
+  return _mm_cvtss_f32(t);
+}
+inline float max16(__m512 v) noexcept {
+  const __m256 s = _mm256_max_ps(low_half(v), high_half(v));
+  __m128 t = _mm_max_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
+  t = _mm_max_ps(t, _mm_movehl_ps(t, t));
+  t = _mm_max_ss(t, _mm_movehdup_ps(t));
+  return _mm_cvtss_f32(t);
+}
+
 // 16×16 transpose in registers: rows[t][q] -> rows[q][t]. (The maskz forms with a full
 // mask compile to the plain instructions; the plain intrinsics trip GCC 12's
 // -Wmaybe-uninitialized on their internal _mm512_undefined_ps.)
@@ -202,16 +229,16 @@ inline void transpose8x8_halves(__m512 (&v)[8]) noexcept {
   __m512 t[8];
 #pragma GCC unroll 4
   for (int r = 0; r < 8; r += 2) {
-    t[r] = _mm512_unpacklo_ps(v[r], v[r + 1]);
-    t[r + 1] = _mm512_unpackhi_ps(v[r], v[r + 1]);
+    t[r] = _mm512_maskz_unpacklo_ps(0xFFFF, v[r], v[r + 1]);
+    t[r + 1] = _mm512_maskz_unpackhi_ps(0xFFFF, v[r], v[r + 1]);
   }
   __m512 u[8];
 #pragma GCC unroll 2
   for (int r = 0; r < 8; r += 4) {
-    u[r] = _mm512_shuffle_ps(t[r], t[r + 2], 0x44);
-    u[r + 1] = _mm512_shuffle_ps(t[r], t[r + 2], 0xee);
-    u[r + 2] = _mm512_shuffle_ps(t[r + 1], t[r + 3], 0x44);
-    u[r + 3] = _mm512_shuffle_ps(t[r + 1], t[r + 3], 0xee);
+    u[r] = _mm512_maskz_shuffle_ps(0xFFFF, t[r], t[r + 2], 0x44);
+    u[r + 1] = _mm512_maskz_shuffle_ps(0xFFFF, t[r], t[r + 2], 0xee);
+    u[r + 2] = _mm512_maskz_shuffle_ps(0xFFFF, t[r + 1], t[r + 3], 0x44);
+    u[r + 3] = _mm512_maskz_shuffle_ps(0xFFFF, t[r + 1], t[r + 3], 0xee);
   }
   // Column c < 4 joins 128-bit lane 0 of u[c] and of u[4 + c] (lane 2 in the high half);
   // c ≥ 4 joins lanes 1 (and 3).
@@ -237,8 +264,8 @@ inline void load_rows_of_8(const float* src, Index lds, int height, int width, _
 inline void store_rows_of_8(const __m512 (&v)[8], int height, float* dst, Index ldd) noexcept {
 #pragma GCC unroll 8
   for (int r = 0; r < 8; ++r) {
-    if (r < height) _mm256_storeu_ps(dst + r * ldd, _mm512_castps512_ps256(v[r]));
-    if (8 + r < height) _mm256_storeu_ps(dst + (8 + r) * ldd, _mm512_extractf32x8_ps(v[r], 1));
+    if (r < height) _mm256_storeu_ps(dst + r * ldd, low_half(v[r]));
+    if (8 + r < height) _mm256_storeu_ps(dst + (8 + r) * ldd, high_half(v[r]));
   }
 }
 
@@ -770,8 +797,8 @@ inline void accumulate_input(__m512 (&acc)[Pairs], const __m512 (&pair)[Pairs], 
   const __m512 swapped_w = _mm512_loadu_ps(block + (4 + Q) * lanes);
 #pragma GCC unroll 4
   for (int r = 0; r < Pairs; ++r) {
-    acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(pair[r], Q * 0x55), direct_w, acc[r]);
-    acc[r] = _mm512_fmadd_ps(_mm512_permute_ps(swapped[r], Q * 0x55), swapped_w, acc[r]);
+    acc[r] = _mm512_fmadd_ps(_mm512_maskz_permute_ps(0xFFFF, pair[r], Q * 0x55), direct_w, acc[r]);
+    acc[r] = _mm512_fmadd_ps(_mm512_maskz_permute_ps(0xFFFF, swapped[r], Q * 0x55), swapped_w, acc[r]);
   }
 }
 
@@ -792,7 +819,7 @@ void tile(int rows, int n, int k, float alpha, const float* a, Index lda, const 
       const __m256 high = 2 * r + 1 < rows ? _mm256_maskz_loadu_ps(in, a + Index(2 * r + 1) * lda + p0)
                                            : _mm256_setzero_ps();
       pair[r] = _mm512_insertf32x8(_mm512_castps256_ps512(low), high, 1);
-      swapped[r] = _mm512_shuffle_f32x4(pair[r], pair[r], 0b10110001);
+      swapped[r] = _mm512_maskz_shuffle_f32x4(0xFFFF, pair[r], pair[r], 0b10110001);
     }
     accumulate_input<0>(acc, pair, swapped, block);
     accumulate_input<1>(acc, pair, swapped, block);
@@ -805,7 +832,7 @@ void tile(int rows, int n, int k, float alpha, const float* a, Index lda, const 
   for (int r = 0; r < Pairs; ++r) {
     for (int half = 0; half < 2 && 2 * r + half < rows; ++half) {
       float* row = c + Index(2 * r + half) * ldc;
-      const __m256 sum = half == 0 ? _mm512_castps512_ps256(acc[r]) : _mm512_extractf32x8_ps(acc[r], 1);
+      const __m256 sum = half == 0 ? low_half(acc[r]) : high_half(acc[r]);
       __m256 result = _mm256_mul_ps(sum, alpha_v);
       if (beta != 0.0f) result = _mm256_fmadd_ps(beta_v, _mm256_maskz_loadu_ps(out, row), result);
       _mm256_mask_storeu_ps(row, out, result);

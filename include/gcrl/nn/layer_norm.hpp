@@ -177,8 +177,8 @@ class LayerNorm {
       store_rows_of_8(upstream, height, dx->data() + std::ptrdiff_t(r0) * D, D);
     }
     for (int c = 0; c < 8; ++c) {
-      weight_grad[c] += _mm512_reduce_add_ps(weight_sums[c]);
-      bias_grad[c] += _mm512_reduce_add_ps(bias_sums[c]);
+      weight_grad[c] += detail::avx512::sum16(weight_sums[c]);
+      bias_grad[c] += detail::avx512::sum16(bias_sums[c]);
     }
   }
 #endif
