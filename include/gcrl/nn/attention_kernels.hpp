@@ -178,9 +178,8 @@ struct ItemKeys {
                         boolean != nullptr ? boolean + j0 : nullptr);
   }
 #if defined(__AVX512F__)
-  // For keys [j0, j0 + cols), cols ≤ 64:
-  // Calls step(hidden_of) with a function of r giving, as bits, the keys hidden from query
-  // i0 + r (a constant one when the rows share one mask).
+  // Calls step(hidden_of), hidden_of(r) giving as bits which of keys [j0, j0 + cols), cols ≤ 64,
+  // query i0 + r may not see (a constant function when the rows share one mask).
   template <class Step>
   void with_hidden(int i0, int j0, int cols, Step&& step) const noexcept {
     const std::uint8_t* padding = index != nullptr ? nullptr : mask->padding_row(b, tk);
