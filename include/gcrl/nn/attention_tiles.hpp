@@ -576,7 +576,8 @@ void masked_max_group(float* p, Index ld, int cols, const std::uint64_t* hidden,
 }
 
 // masked_max_group over `rows` rows of at most 64 columns, row r hiding hidden_of(r): four
-// at a time, and the last one to three together.
+// at a time, and the last one to three together. (The same loop as softmax_narrow_rows': one
+// helper taking the group step as a generic lambda measured 4–5% slower at T = 20.)
 template <class HiddenOf>
 void masked_rows_max(float* p, Index ld, int rows, int cols, HiddenOf&& hidden_of, float* out) noexcept {
   std::uint64_t hidden[4];
