@@ -106,8 +106,7 @@ constexpr std::array<Tile, sizeof...(I)> make_tiles(std::index_sequence<I...>) n
 template <int NV>
 inline constexpr auto tiles = make_tiles<NV>(std::make_index_sequence<max_rows(NV)>{});
 
-// x[index[l]] in lane l. (The maskz form with a full mask: the plain one trips GCC 12's
-// -Wuninitialized on its internal undefined vector.)
+// x[index[l]] in lane l (the maskz form, for GCC 12's false warning: see gemm.hpp's low_half).
 inline __m512 permute(__m512i index, __m512 x) noexcept {
   return _mm512_maskz_permutexvar_ps(__mmask16(0xFFFF), index, x);
 }

@@ -191,9 +191,7 @@ inline float max16(__m512 v) noexcept {
   return _mm_cvtss_f32(t);
 }
 
-// 16×16 transpose in registers: rows[t][q] -> rows[q][t]. (The maskz forms with a full
-// mask compile to the plain instructions; the plain intrinsics trip GCC 12's
-// -Wmaybe-uninitialized on their internal _mm512_undefined_ps.)
+// 16×16 transpose in registers: rows[t][q] -> rows[q][t] (in the maskz forms, as above).
 inline void transpose16(__m512 rows[16]) noexcept {
   constexpr __mmask16 all = 0xFFFF;
   __m512 t[16];
