@@ -124,6 +124,7 @@ BENCHMARK(train_step<WithTarget<presets::Gated<true>>>)->Name("train_step/gated+
 BENCHMARK(train_step<Policy<presets::Gated<false>>>)->Name("train_step/gated")->Arg(32)->Unit(benchmark::kMillisecond);
 BENCHMARK(train_step<Policy<presets::Constrained<false>>>)->Name("train_step/constrained")->Arg(32)->Unit(benchmark::kMillisecond);
 BENCHMARK(train_step<Policy<presets::FullS<false>>>)->Name("train_step/full-s")->Arg(32)->Unit(benchmark::kMillisecond);
+BENCHMARK(train_step<Policy<presets::FullL<false>>>)->Name("train_step/full-l")->Arg(32)->Unit(benchmark::kMillisecond);
 BENCHMARK(episode<WithTarget<presets::Gated<true>>>)->Name("episode/gated+tgt+vr")->Unit(benchmark::kMillisecond)->MinTime(2.0);
 BENCHMARK(train_step<WithTarget<presets::Gated<true>>, 2>)->Name("train_step_2t/gated+tgt+vr")->Arg(32)->UseRealTime()->Unit(benchmark::kMillisecond);
 BENCHMARK(episode<WithTarget<presets::Gated<true>>, 2>)->Name("episode_2t/gated+tgt+vr")->UseRealTime()->Unit(benchmark::kMillisecond)->MinTime(2.0);

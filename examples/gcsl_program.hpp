@@ -1,6 +1,6 @@
 // The gcsl program's parts shared by its translation units: options, the training run of one
 // (environment, policy) pair, and the policy names. Each environment's policies are compiled
-// in their own file (gcsl_<env>.cpp), so the 30 policy types per environment build in parallel.
+// in their own file (gcsl_<env>.cpp), so the 38 policy types per environment build in parallel.
 #pragma once
 
 #include <cstdio>
@@ -20,7 +20,9 @@ inline const char* const usage = R"(usage: gcsl [options]
                                                                    (default pointmass-empty)
   --policy NAME        mlp | full-s | full-l | constrained | base | concat | film | gated,
                        each optionally with +tgt (an EMA target network acts) and, for the
-                       transformers, +vr (VICReg), e.g. gated+tgt+vr   (default mlp)
+                       transformers, +vr (VICReg), e.g. gated+tgt+vr   (default mlp);
+                       full-s-goal-last, full-l-goal-last: full decoding in the reference
+                       code's order, the goal token after the action queries (unseen)
   --steps N            environment steps                           (default 200000)
   --seed S             random seed                                 (default 0)
   --out DIR            output folder                               (default runs/ENV-POLICY-SEED)
@@ -134,7 +136,8 @@ struct PolicyChoice {
 };
 
 inline PolicyChoice parse_policy(const std::string& name) {
-  static const char* const bases[] = {"mlp", "full-s", "full-l", "constrained", "base", "concat", "film", "gated"};
+  static const char* const bases[] = {"mlp",         "full-s", "full-l", "full-s-goal-last", "full-l-goal-last",
+                                      "constrained", "base",   "concat", "film",             "gated"};
   PolicyChoice choice;
   std::size_t start = 0;
   bool first = true;
@@ -183,6 +186,8 @@ int dispatch_policy(const CommandLine& options) {
         options, choice.target_network);
   if (choice.base == "full-s") return run_transformer<Env, presets::FullS>(options, choice);
   if (choice.base == "full-l") return run_transformer<Env, presets::FullL>(options, choice);
+  if (choice.base == "full-s-goal-last") return run_transformer<Env, presets::FullSGoalLast>(options, choice);
+  if (choice.base == "full-l-goal-last") return run_transformer<Env, presets::FullLGoalLast>(options, choice);
   if (choice.base == "constrained") return run_transformer<Env, presets::Constrained>(options, choice);
   if (choice.base == "base") return run_transformer<Env, presets::Base>(options, choice);
   if (choice.base == "concat") return run_transformer<Env, presets::Concat>(options, choice);

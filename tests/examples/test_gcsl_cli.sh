@@ -26,7 +26,7 @@ for env in pointmass-empty pointmass-rooms lunar pusher door; do
 done
 
 # Every policy preset trains (a few hundred gradient steps) and writes its weights.
-for policy in mlp+tgt full-s full-l constrained+vr base concat film gated+tgt+vr; do
+for policy in mlp+tgt full-s full-l full-s-goal-last full-l-goal-last+vr constrained+vr base concat film gated+tgt+vr; do
   "$gcsl" --policy "$policy" --steps 1200 --eval-every 600 --eval-episodes 2 --quiet --out "$work/$policy" \
     > /dev/null 2>&1 || fail "gcsl --policy $policy did not run"
   grep -q "\"policy\": \"$policy\"" "$work/$policy/summary.json" || fail "--policy $policy: wrong summary"

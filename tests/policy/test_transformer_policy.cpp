@@ -3,6 +3,7 @@
 // gives the training forward's logits, and the TGT wrapper follows its EMA.
 #include <algorithm>
 #include <cmath>
+#include <utility>
 #include <vector>
 
 #include <doctest/doctest.h>
@@ -21,6 +22,7 @@ using namespace gcrl::nn;
 
 using testing::TinyConfig;
 using testing::TinyEnv;
+using testing::TinyFullGoalLast;
 
 constexpr int horizon = 6;
 
@@ -93,6 +95,8 @@ TEST_CASE("transformer policy: whole-forward gradients of every variant (double)
   SUBCASE("full decoding + VICReg + sinusoidal positions") {
     check_variant_gradients<TinyConfig<Decoding::Full, GoalMixing::Base, true, Positional::Sinusoidal>>();
   }
+  SUBCASE("full decoding, goal last") { check_variant_gradients<TinyFullGoalLast<false>>(); }
+  SUBCASE("full decoding, goal last + VICReg") { check_variant_gradients<TinyFullGoalLast<true>>(); }
 }
 
 namespace {
@@ -125,6 +129,7 @@ void check_grouping_is_exact() {
 TEST_CASE("transformer policy: training in length groups is exact") {
   check_grouping_is_exact<TinyConfig<Decoding::Sequence, GoalMixing::Gated, true>>();
   check_grouping_is_exact<TinyConfig<Decoding::Full, GoalMixing::Base, true>>();
+  check_grouping_is_exact<TinyFullGoalLast<false>>();
   check_grouping_is_exact<TinyConfig<Decoding::Constrained, GoalMixing::Film, false>>();
 }
 
@@ -192,10 +197,12 @@ TEST_CASE("transformer policy: the hindsight mask shows s_0..s_k and hides every
   for (int k = 0; k < horizon - 1; ++k) {
     const auto sequence = states_that_matter<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>(k, horizon - 1);
     const auto full = states_that_matter<TinyConfig<Decoding::Full, GoalMixing::Base, false>>(k, horizon - 1);
+    const auto goal_last = states_that_matter<TinyFullGoalLast<false>>(k, horizon - 1);
     for (int t = 0; t < horizon; ++t) {
       INFO("k = ", k, ", t = ", t);
       CHECK(sequence[std::size_t(t)] == (t <= k));
       CHECK(full[std::size_t(t)] == (t <= k));
+      CHECK(goal_last[std::size_t(t)] == (t <= k));
     }
   }
 }
@@ -215,6 +222,39 @@ TEST_CASE("transformer policy: full decoding is trained on every action from s_k
     INFO("t = ", t);
     CHECK((std::abs(loss_only(policy, changed) - reference) > 1e-12) == (t >= 1 && t < 4));
   }
+}
+
+namespace {
+// How much the loss moves when the goal does, and the largest MLP_g gradient.
+template <class Config>
+std::pair<double, double> goal_influence() {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(6);
+  Policy policy(rng);
+  const auto batch = random_batch<Policy>(4, rng);
+  auto moved = batch;
+  moved.goals.array() += 0.7;
+  const double change = std::abs(loss_only(policy, moved) - loss_only(policy, batch));
+  policy.parameters().zero_grad();
+  policy.accumulate_gradients(batch);
+  double goal_mlp_grad = 0.0;
+  const auto& arena = policy.parameters();
+  for (const auto& tensor : arena.tensors())
+    if (tensor.name.starts_with("goal_mlp."))
+      for (double g : arena.grad_of(tensor)) goal_mlp_grad = std::max(goal_mlp_grad, std::abs(g));
+  return {change, goal_mlp_grad};
+}
+}  // namespace
+
+// The reference code's full decoding puts the goal token after the action queries, where the
+// causal mask hides it: a goal-blind policy, one explanation of the report's plateau at 0.1–0.2.
+TEST_CASE("transformer policy: full decoding sees the goal first and cannot see it last") {
+  const auto [first_change, first_grad] = goal_influence<TinyConfig<Decoding::Full, GoalMixing::Base, false>>();
+  CHECK(first_change > 1e-6);
+  CHECK(first_grad > 1e-6);
+  const auto [last_change, last_grad] = goal_influence<TinyFullGoalLast<false>>();
+  CHECK(last_change == 0.0);
+  CHECK(last_grad == 0.0);
 }
 
 namespace {
@@ -247,6 +287,7 @@ TEST_CASE("transformer policy: acting from the episode's history equals the trai
   check_acting_matches_training<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>();
   check_acting_matches_training<TinyConfig<Decoding::Sequence, GoalMixing::Film, false, Positional::Learned>>();
   check_acting_matches_training<TinyConfig<Decoding::Full, GoalMixing::Base, false>>();
+  check_acting_matches_training<TinyFullGoalLast<false>>();
 }
 
 TEST_CASE("transformer policy: the history keeps the last MaxHistory observations") {

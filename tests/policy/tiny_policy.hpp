@@ -21,4 +21,10 @@ struct TinyConfig : nn::TransformerPolicyConfig<TinyBlocks, D, M, VicReg, P, 8> 
   static constexpr int goal_mlp_hidden2 = 9;
 };
 
+// Full decoding in the reference code's order (the goal token after the action queries).
+template <bool VicReg>
+struct TinyFullGoalLast : TinyConfig<nn::Decoding::Full, nn::GoalMixing::Base, VicReg> {
+  static constexpr nn::FullLayout full_layout = nn::FullLayout::GoalLast;
+};
+
 }  // namespace gcrl::testing

@@ -17,7 +17,10 @@
 //   slot 0: g̃, slots 1..k+1: s_0..s_k, slots k+2..g+1: one query per action a_k..a_{g−1}
 //   (a learned action token plus a learned offset embedding);
 // each query's output gives the logits of its action; the loss averages all of them. Acting
-// decodes the first query.
+// decodes the first query. FullLayout::GoalLast orders the slots as the reference code does,
+//   slots 0..k: s_0..s_k, slots k+1..g: the queries, slot g+1: g̃,
+// so the causal mask hides the goal from every query: the policy cannot depend on the goal,
+// and MLP_g gets no gradient.
 //
 // Loss: cross-entropy, or with VicReg 10·CE + 10·variance + 1·covariance of the 64-d expander
 // of the decoded tokens. Dropout (the blocks' and the gated fusion's) acts while training only:
@@ -113,6 +116,7 @@ class TransformerPolicy {
   static constexpr Decoding decoding = Config::decoding;
   static constexpr bool full = decoding == Decoding::Full;
   static constexpr bool constrained = decoding == Decoding::Constrained;
+  static constexpr bool goal_last = full && Config::full_layout == FullLayout::GoalLast;
   static constexpr bool vicreg = Config::vicreg;
   static constexpr bool needs_trajectories = !constrained;
   static constexpr int max_history = Config::max_history;
@@ -455,13 +459,13 @@ class TransformerPolicy {
   static void place_sequence(Workspace& ws, int b, const Rows<S, obs_dim>& source, int first, int count, int decode,
                              const int* targets) {
     const int base = b * ws.slots;
-    const int state_slot = full ? 1 : 0;
+    const int state_slot = full && !goal_last ? 1 : 0;
     for (int j = 0; j < count; ++j) ws.states.row(base + state_slot + j) = source.row(first + j);
     if constexpr (full) {
-      ws.goal_slot[std::size_t(b)] = 0;
+      ws.goal_slot[std::size_t(b)] = goal_last ? count + decode : 0;
       ws.lengths[std::size_t(b)] = 1 + count + decode;
       for (int j = 0; j < decode; ++j) {
-        ws.decoded_rows.push_back(base + 1 + count + j);
+        ws.decoded_rows.push_back(base + state_slot + count + j);
         ws.decoded_offsets.push_back(j);
         ws.targets.push_back(targets ? targets[j] : 0);
       }

@@ -6,6 +6,9 @@
 //   Decoding::Constrained  only s_k and the goal token, one action decoded ("Fig. 9")
 //   Decoding::Full         a causal GPT over [goal, s_0..s_k, action queries k..g−1] that decodes
 //                          every action up to the goal state ("Fig. A.19")
+//   FullLayout             where full decoding puts the goal token: GoalFirst (slot 0, so every
+//                          query sees it) or GoalLast (the reference code's order, reference §2.7:
+//                          after the queries, where the causal mask hides it from all of them)
 //   GoalMixing             how the goal token enters the state tokens before the encoder:
 //                          Base (only its own slot), Concat, Film (residual, eq. 24), Gated
 //                          (eqs. 25–26)
@@ -26,6 +29,7 @@ namespace gcrl::nn {
 
 enum class Decoding { Sequence, Constrained, Full };
 enum class GoalMixing { Base, Concat, Film, Gated };
+enum class FullLayout { GoalFirst, GoalLast };
 
 // The report's sizes (§2.2): S is the benchmark model, L the larger one.
 using SmallTransformer = TransformerConfig<8, 1, 32, ReLU, 2, 0.1>;
@@ -40,6 +44,7 @@ struct TransformerPolicyConfig {
   static constexpr bool vicreg = VicReg;
   static constexpr Positional positional = Pos;
   static constexpr int max_history = MaxHistory;  // observations an episode's history keeps
+  static constexpr FullLayout full_layout = FullLayout::GoalFirst;  // derive to override (Full only)
   static constexpr int goal_mlp_hidden1 = 400;    // MLP_g(obs, goal): → 400 → 300 → d_model
   static constexpr int goal_mlp_hidden2 = 300;
   static_assert(MaxHistory >= 2);
@@ -51,6 +56,15 @@ template <bool VicReg = false>
 using FullS = TransformerPolicyConfig<SmallTransformer, Decoding::Full, GoalMixing::Base, VicReg>;
 template <bool VicReg = false>
 using FullL = TransformerPolicyConfig<LargeTransformer, Decoding::Full, GoalMixing::Base, VicReg>;
+// Full decoding in the reference code's token order: no action query can see the goal.
+template <bool VicReg = false>
+struct FullSGoalLast : FullS<VicReg> {
+  static constexpr FullLayout full_layout = FullLayout::GoalLast;
+};
+template <bool VicReg = false>
+struct FullLGoalLast : FullL<VicReg> {
+  static constexpr FullLayout full_layout = FullLayout::GoalLast;
+};
 template <bool VicReg = false>
 using Constrained = TransformerPolicyConfig<SmallTransformer, Decoding::Constrained, GoalMixing::Base, VicReg>;
 template <bool VicReg = false>
