@@ -21,8 +21,8 @@ inline const char* const usage = R"(usage: gcsl [options]
   --policy NAME        mlp | full-s | full-l | constrained | base | concat | film | gated,
                        each optionally with +tgt (an EMA target network acts) and, for the
                        transformers, +vr (VICReg), e.g. gated+tgt+vr   (default mlp);
-                       full-s-goal-last, full-l-goal-last: full decoding in the reference
-                       code's order, the goal token after the action queries (unseen)
+                       full-s-goal-last, full-l-goal-last: full decoding with the goal token
+                       after the action queries, as in the reference code (no query sees it)
   --steps N            environment steps                           (default 200000)
   --seed S             random seed                                 (default 0)
   --out DIR            output folder                               (default runs/ENV-POLICY-SEED)
