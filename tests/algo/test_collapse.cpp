@@ -116,9 +116,9 @@ TEST_CASE("collapsed: needs both a dominant action and a near-zero entropy") {
   CHECK_FALSE(collapsed(result, 1));  // one action: nothing to collapse from
   CHECK_FALSE(collapsed(result, 0));  // unknown action count
 
-  result.top_action_share = 0.9;  // varied enough
+  result.top_action_share = 0.7;  // varied enough
   CHECK_FALSE(collapsed(result, 9));
-  CHECK(collapsed(result, 9, CollapseCriteria{0.85, 0.1}));
+  CHECK(collapsed(result, 9, CollapseCriteria{0.65, 0.1}));
 
   result.top_action_share = 0.97;
   result.action_entropy = 0.2 * log9;  // still hesitant
@@ -126,6 +126,23 @@ TEST_CASE("collapsed: needs both a dominant action and a near-zero entropy") {
   CHECK(collapsed(result, 9, CollapseCriteria{0.95, 0.3}));
 
   CHECK_FALSE(collapsed(EvaluationResult{}, 9));  // no episodes run
+}
+
+// Evaluations recorded on lunar (4 actions): the goal-blind full decoder collected greedily
+// (docs/runs/lunar-greedy-full-s-goal-last-0 at 200k and 185k) is collapsed; the greedy MLP at
+// its lowest entropy (runs/detector/, 140k) and full-s at its largest share (55k) are not.
+TEST_CASE("collapsed: the recorded goal-blind run is, the recorded healthy ones are not") {
+  auto evaluation = [](double share, double entropy) {
+    EvaluationResult result;
+    result.episodes = 50;
+    result.top_action_share = share;
+    result.action_entropy = entropy;
+    return result;
+  };
+  CHECK(collapsed(evaluation(0.869, 0.0106), 4));
+  CHECK(collapsed(evaluation(0.773, 0.0184), 4));
+  CHECK_FALSE(collapsed(evaluation(0.372, 0.139), 4));
+  CHECK_FALSE(collapsed(evaluation(0.463, 1.176), 4));
 }
 
 TEST_CASE("collapsed fires on a constant confident policy, not on a goal-seeking or random one") {

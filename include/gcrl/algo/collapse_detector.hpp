@@ -11,9 +11,10 @@
 namespace gcrl::algo {
 
 struct CollapseCriteria {
-  // A goal-reaching policy needs several actions; 95% on one leaves room for a short
-  // straight-line task, where one action can legitimately dominate, without flagging it.
-  double top_action_share = 0.95;
+  // A goal-reaching policy needs several actions. Healthy runs recorded in docs/runs/ reach at
+  // most 68% on one action (pointmass-empty, a straight-line task); the goal-blind full decoder
+  // with argmax collection, collapsed, takes 72–91% (docs/results.md, session 12).
+  double top_action_share = 0.75;
   // 10% of the uniform entropy log(A): with 9 actions (0.22 nats) the chosen action holds
   // about 97% of the probability, i.e. the policy no longer hesitates at all.
   double entropy_fraction = 0.1;
