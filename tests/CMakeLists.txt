@@ -28,8 +28,8 @@ target_compile_definitions(test_nn PRIVATE GCRL_FIXTURE_DIR="${CMAKE_CURRENT_SOU
 gcrl_test_binary(test_core core/test_core.cpp)
 # Its own binary: glibc's allocator settings are process-wide.
 gcrl_test_binary(test_retained_heap core/test_retained_heap.cpp)
-# Reading and writing files (checkpoints), where malformed input meets the parsers.
-gcrl_test_binary(test_io nn/test_checkpoint.cpp)
+# Reading and writing files (checkpoints, run curves), where malformed input meets the parsers.
+gcrl_test_binary(test_io nn/test_checkpoint.cpp algo/test_csv_file.cpp)
 gcrl_test_binary(test_env env/test_point_mass.cpp env/test_discretized.cpp
                  env/test_lunar_lander.cpp env/test_pusher.cpp env/test_door.cpp
                  env/test_grid_world.cpp env/test_locomotion.cpp)

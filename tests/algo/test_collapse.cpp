@@ -26,16 +26,21 @@ struct FixedPolicy {
 
   Logits make_logits;
   ParameterArena<float> arena{0};
+  Vec<double, obs_dim> last_observation = Vec<double, obs_dim>::Zero();
 
   ParameterArena<float>& parameters() { return arena; }
   const ParameterArena<float>& parameters() const { return arena; }
   double accumulate_gradients(const Batch&) { return 0.0; }
   void reset_episode() {}
-  Vec<float, num_actions> logits(const Vec<double, obs_dim>& observation, const Vec<double, goal_dim>& goal) const {
+  Vec<float, num_actions> logits(const Vec<double, obs_dim>& observation, const Vec<double, goal_dim>& goal) {
+    last_observation = observation;
     return make_logits(observation, goal);
   }
+  Vec<float, num_actions> logits_with_goal(const Vec<double, goal_dim>& goal) const {
+    return make_logits(last_observation, goal);
+  }
   int act(const Vec<double, obs_dim>& observation, const Vec<double, goal_dim>& goal, ActionMode mode,
-          Rng& rng) const {
+          Rng& rng) {
     return select_action(logits(observation, goal), mode, rng);
   }
 };
@@ -65,6 +70,16 @@ auto goal_seeking_policy() {
       const Vec<double, 2> move{double(action[0]), double(action[1])};
       logits[a] = length > 1e-9 ? float(20.0 * move.dot(direction) / length) : 0.0f;
     }
+    return logits;
+  });
+}
+
+// Confident and varied, but blind to the goal: its action is a scramble of the position.
+auto goal_blind_policy() {
+  return fixed_policy([](const Vec<double, 2>& observation, const Vec<double, 2>&) {
+    const auto cell = static_cast<long long>(std::floor(37.0 * observation[0] + 91.0 * observation[1]));
+    Vec<float, Env::num_actions> logits = Vec<float, Env::num_actions>::Zero();
+    logits[int(((cell % Env::num_actions) + Env::num_actions) % Env::num_actions)] = 10.0f;
     return logits;
   });
 }
@@ -173,9 +188,61 @@ TEST_CASE("collapsed fires on a constant confident policy, not on a goal-seeking
   CHECK_FALSE(collapsed(random, Env::num_actions));
 }
 
+TEST_CASE("ignores_goal fires on a goal-blind policy however varied, not on a goal-seeking one") {
+  const auto seeking = evaluate_with(goal_seeking_policy());
+  MESSAGE("goal-seeking: goal sensitivity ", seeking.goal_sensitivity);
+  CHECK(seeking.goal_sensitivity > 0.5);
+  CHECK_FALSE(ignores_goal(seeking, Env::num_actions));
+
+  const auto blind = evaluate_with(goal_blind_policy());
+  MESSAGE("goal-blind: top share ", blind.top_action_share, ", entropy ", blind.action_entropy);
+  CHECK(blind.goal_sensitivity == 0.0);
+  CHECK_FALSE(collapsed(blind, Env::num_actions));  // varied: the share test alone would pass it
+  CHECK(ignores_goal(blind, Env::num_actions));
+  CHECK_FALSE(ignores_goal(blind, 1));                   // one action: nothing to choose
+  CHECK_FALSE(ignores_goal(EvaluationResult{}, 9));      // no episodes run
+  CHECK(evaluate_with(constant_policy(2, 10.0f)).goal_sensitivity == 0.0);
+
+  EvaluationResult barely;
+  barely.episodes = 1;
+  barely.goal_sensitivity = 0.06;
+  CHECK_FALSE(ignores_goal(barely, 9));
+  CHECK(ignores_goal(barely, 9, CollapseCriteria{0.75, 0.1, 0.07}));
+}
+
+// One more evaluation of recorded runs at 200k steps (docs/results.md, session 13): the two
+// goal-last full decoders (sampled and argmax collection) against the healthy lunar runs with
+// the lowest sensitivity (gated+tgt+vr, the MLP).
+TEST_CASE("ignores_goal: the recorded goal-last runs do, the recorded healthy ones do not") {
+  auto evaluation = [](double sensitivity) {
+    EvaluationResult result;
+    result.episodes = 50;
+    result.goal_sensitivity = sensitivity;
+    return result;
+  };
+  CHECK(ignores_goal(evaluation(0.0), 4));
+  CHECK_FALSE(ignores_goal(evaluation(0.494), 4));
+  CHECK_FALSE(ignores_goal(evaluation(0.507), 4));
+}
+
+TEST_CASE("the goal-sensitivity check leaves the evaluation's episodes as they were") {
+  // The other goals have their own generator: the rng ends where plain acting leaves it.
+  Env env;
+  Rng rng(7);
+  auto policy = goal_seeking_policy();
+  evaluate(env, policy, episodes, horizon, rng);
+  Rng replay(7);
+  for (int episode = 0; episode < episodes; ++episode) {
+    env.sample_goal(replay);
+    env.reset(replay);
+  }
+  CHECK(rng() == replay());
+}
+
 TEST_CASE("ProgressBar warns on a collapsed evaluation and stays quiet on a healthy one") {
   EvaluationEvent event;
   event.step = 12'345;
+  event.gradient_steps = 1'000;
   event.num_actions = Env::num_actions;
 
   event.result = evaluate_with(constant_policy(2, 10.0f));
@@ -189,7 +256,14 @@ TEST_CASE("ProgressBar warns on a collapsed evaluation and stays quiet on a heal
   event.result = evaluate_with(goal_seeking_policy());
   CHECK(progress_output(event).empty());
 
+  event.result = evaluate_with(goal_blind_policy());
+  const auto blind = progress_output(event);
+  CHECK(blind == "warning: policy ignores its goal at step 12345: another goal changes 0.0% of its actions\n");
+
   event.result = evaluate_with(constant_policy(2, 10.0f));
+  event.gradient_steps = 0;  // not trained yet: no judgement
+  CHECK(progress_output(event).empty());
+  event.gradient_steps = 1'000;
   event.num_actions = 0;  // unknown: no judgement
   CHECK(progress_output(event).empty());
 }

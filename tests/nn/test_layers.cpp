@@ -226,6 +226,20 @@ void check_acting_copy(const char* name, double error_bound, double tie_margin) 
   check(std::type_identity<MlpPolicy<float, 3, 2, 5, 37, 21>>{}, 4);
 }
 
+TEST_CASE("MlpPolicy: logits toward another goal are those of the last observation with that goal") {
+  using Policy = MlpPolicy<float, 3, 2, 5, 16, 16>;
+  Rng rng(8);
+  Policy policy(rng);
+  const Vec<double, 3> observation(0.2, -0.4, 0.9);
+  const Vec<double, 2> goal(0.5, 0.1), other_goal(-0.3, 0.8);
+  CHECK_THROWS_AS(policy.logits_with_goal(other_goal), Error);  // no observation yet
+  const RowVec<float, 5> expected = policy.logits(observation, other_goal);
+  const RowVec<float, 5> toward_goal = policy.logits(observation, goal);
+  CHECK((toward_goal - expected).cwiseAbs().maxCoeff() > 1e-4f);  // the goal matters
+  const RowVec<float, 5> swapped = policy.logits_with_goal(other_goal);
+  CHECK(swapped == expected);
+}
+
 TEST_CASE("MlpPolicy on two threads: the batch split in halves gives one thread's loss and gradients") {
   using Policy = MlpPolicy<float, 4, 4, 9, 400, 300>;
   Rng rng(31);

@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <new>
 
+#include "gcrl/algo/evaluate.hpp"
 #include "gcrl/algo/hindsight.hpp"
 #include "gcrl/env/discretized.hpp"
 #include "gcrl/env/point_mass.hpp"
@@ -59,6 +60,7 @@ void check_steady_state() {
       observation = env.step(bf16_actor.act(observation, goal, ActionMode::Greedy, rng)).observation;
     for (int t = 0; t < 10; ++t)
       observation = env.step(int8_actor.act(observation, goal, ActionMode::Greedy, rng)).observation;
+    algo::evaluate(env, policy, 2, 20, rng);  // with its goal-sensitivity check
   };
   iteration();  // warm-up: workspaces are sized here
   const long before = allocations.load();

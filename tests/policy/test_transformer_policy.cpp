@@ -305,6 +305,43 @@ TEST_CASE("transformer policy: the history keeps the last MaxHistory observation
   CHECK((long_run - short_run).cwiseAbs().maxCoeff() < 1e-12);
 }
 
+namespace {
+// logits_with_goal after s_0..s_k is the last step of the same episode toward the other goal,
+// and the history it leaves is the one acting alone leaves.
+template <class Config>
+void check_logits_with_goal() {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(4);
+  Policy policy(rng);
+  const RowVec<double, 2> goal(0.3, -0.2), other_goal(-0.7, 0.5);
+  std::vector<RowVec<double, 3>> observations;
+  for (int t = 0; t < 5; ++t) observations.push_back(RowVec<double, 3>::Random());
+  CHECK_THROWS_AS(policy.logits_with_goal(other_goal), Error);  // no observation yet
+
+  RowVec<double, 4> swapped, next_with_check;
+  for (int t = 0; t < 4; ++t) policy.logits(observations[std::size_t(t)], goal);
+  swapped = policy.logits_with_goal(other_goal);
+  next_with_check = policy.logits(observations[4], goal);
+
+  policy.reset_episode();
+  RowVec<double, 4> expected_swap, expected_next;
+  for (int t = 0; t < 3; ++t) policy.logits(observations[std::size_t(t)], goal);
+  expected_swap = policy.logits(observations[3], other_goal);
+  policy.reset_episode();
+  for (int t = 0; t < 5; ++t) expected_next = policy.logits(observations[std::size_t(t)], goal);
+
+  CHECK((swapped - expected_swap).cwiseAbs().maxCoeff() < 1e-12);
+  CHECK((next_with_check - expected_next).cwiseAbs().maxCoeff() < 1e-12);
+}
+}  // namespace
+
+TEST_CASE("transformer policy: logits toward another goal keep the episode's history") {
+  check_logits_with_goal<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>();
+  check_logits_with_goal<TinyConfig<Decoding::Constrained, GoalMixing::Base, false>>();
+  check_logits_with_goal<TinyConfig<Decoding::Full, GoalMixing::Base, false>>();
+  check_logits_with_goal<TinyFullGoalLast<false>>();
+}
+
 TEST_CASE("transformer policy: a horizon longer than the history is refused") {
   using Policy = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Base, false>>;
   Rng rng(1);

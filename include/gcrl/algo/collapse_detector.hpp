@@ -2,6 +2,7 @@
 // picks the same action and the softmax is nearly one-hot. A falling loss can hide this (the
 // policy grows confident on the majority action), so evaluations check it explicitly.
 // A policy that is confident but picks different actions for different goals is healthy.
+// ignores_goal detects the other failure: varied actions that do not depend on the goal.
 #pragma once
 
 #include <cmath>
@@ -18,6 +19,10 @@ struct CollapseCriteria {
   // 10% of the uniform entropy log(A): with 9 actions (0.22 nats) the chosen action holds
   // about 97% of the probability, i.e. the policy no longer hesitates at all.
   double entropy_fraction = 0.1;
+  // A goal-reaching policy must act differently toward different goals. Below this share of
+  // decisions changing toward another goal, the policy counts as ignoring its goal. Trained
+  // healthy runs recorded in docs/runs/ reach 0.49-0.95; the goal-last full decoder gives 0.
+  double goal_sensitivity = 0.05;
 };
 
 // True when the most frequent action is at least criteria.top_action_share of those taken
@@ -27,6 +32,14 @@ inline bool collapsed(const EvaluationResult& result, int num_actions, const Col
   if (num_actions < 2 || result.episodes <= 0 || result.top_action_share <= 0.0) return false;
   return result.top_action_share >= criteria.top_action_share &&
          result.action_entropy < criteria.entropy_fraction * std::log(double(num_actions));
+}
+
+// True when the greedy action toward another goal differs in fewer than
+// criteria.goal_sensitivity of the decisions: the policy acts as if it had no goal, however
+// varied its actions (the goal-last full decoder, whose queries cannot see the goal, gives 0).
+inline bool ignores_goal(const EvaluationResult& result, int num_actions, const CollapseCriteria& criteria = {}) {
+  if (num_actions < 2 || result.episodes <= 0) return false;
+  return result.goal_sensitivity < criteria.goal_sensitivity;
 }
 
 }  // namespace gcrl::algo

@@ -4,13 +4,15 @@
 // episode of H steps is the states s_0 .. s_{H-1} (what the buffer stores), so the final state
 // is s_{H-1}, reached after H - 1 actions; the action at s_{H-1} would change nothing measured
 // and is not taken. It also measures
-// how varied the policy's behaviour is, which exposes a collapse to one constant action.
+// how varied the policy's behaviour is, which exposes a collapse to one constant action, and
+// how often a decision would change toward another goal, which exposes a policy that ignores
+// its goal (however varied its actions).
 #pragma once
 
 #include <algorithm>
 #include <array>
 #include <cmath>
-#include <utility>
+#include <cstdint>
 
 #include "gcrl/algo/gcsl_policy.hpp"
 #include "gcrl/core/categorical.hpp"
@@ -24,19 +26,34 @@ struct EvaluationResult {
   double final_distance = 0.0;
   double action_entropy = 0.0;    // mean entropy (nats) of the policy's action distribution
   double top_action_share = 0.0;  // share of the most frequent action among those taken
+  // Share of decisions whose greedy action changes when the goal is replaced by another sampled
+  // goal (same observation and history): 0 for a policy blind to its goal.
+  double goal_sensitivity = 0.0;
   int episodes = 0;
   int top_action = -1;            // the most frequent action among those taken (-1: none)
 };
 
 namespace detail {
-// Runs the episodes; choose(observation, goal) returns {action, entropy of its distribution}.
+struct Decision {
+  int action;
+  double entropy;             // of the distribution the action came from
+  bool changes_with_goal;     // the greedy action toward the other goal differs
+};
+
+// The other goals of the sensitivity check come from their own generator, so the episodes'
+// goals and starts are those of an evaluation without it.
+inline constexpr std::uint64_t other_goal_seed = 0x60a1'5e75'1f1e'0000;
+
+// Runs the episodes; choose(observation, goal, other_goal) returns a Decision.
 template <env::DiscreteGoalEnv Env, class Choose, class BeginEpisode>
 EvaluationResult run_evaluation(Env& env, int episodes, int horizon, Rng& rng, Choose&& choose,
                                 BeginEpisode&& begin_episode) {
   EvaluationResult result;
   std::array<std::int64_t, Env::num_actions> counts{};
   std::int64_t decisions = 0;
+  std::int64_t goal_changes = 0;
   double entropy_sum = 0.0;
+  Rng other_goals(other_goal_seed);
   int successes = 0;
   double distance_sum = 0.0;
   for (int episode = 0; episode < episodes; ++episode) {
@@ -44,11 +61,12 @@ EvaluationResult run_evaluation(Env& env, int episodes, int horizon, Rng& rng, C
     auto observation = env.reset(rng);
     begin_episode();
     for (int t = 0; t + 1 < horizon; ++t) {
-      const auto [action, entropy] = choose(observation, goal);
-      entropy_sum += entropy;
-      ++counts[std::size_t(action)];
+      const Decision decision = choose(observation, goal, env.sample_goal(other_goals));
+      entropy_sum += decision.entropy;
+      goal_changes += decision.changes_with_goal;
+      ++counts[std::size_t(decision.action)];
       ++decisions;
-      observation = env.step(action).observation;
+      observation = env.step(decision.action).observation;
     }
     const double distance = Env::goal_distance(Env::achieved_goal(observation), goal);
     distance_sum += distance;
@@ -62,6 +80,7 @@ EvaluationResult run_evaluation(Env& env, int episodes, int horizon, Rng& rng, C
     const auto top = std::max_element(counts.begin(), counts.end());
     result.top_action = static_cast<int>(top - counts.begin());
     result.top_action_share = double(*top) / double(decisions);
+    result.goal_sensitivity = double(goal_changes) / double(decisions);
   }
   return result;
 }
@@ -72,20 +91,25 @@ template <env::DiscreteGoalEnv Env, GcslPolicyFor<Env> Policy>
 EvaluationResult evaluate(Env& env, Policy& policy, int episodes, int horizon, Rng& rng) {
   return detail::run_evaluation(
       env, episodes, horizon, rng,
-      [&](const auto& observation, const auto& goal) {
+      [&](const auto& observation, const auto& goal, const auto& other_goal) {
         const auto& logits = policy.logits(observation, goal);
-        return std::pair{argmax(logits), softmax_entropy(logits)};
+        const int action = argmax(logits);
+        const double entropy = softmax_entropy(logits);
+        return detail::Decision{action, entropy, argmax(policy.logits_with_goal(other_goal)) != action};
       },
       [&] { policy.reset_episode(); });
 }
 
-// The same measure for a policy that acts uniformly at random: the baseline to beat.
+// The same measure for a policy that acts uniformly at random: the baseline to beat. It has
+// no greedy action, and its goal sensitivity counts as 0.
 template <env::DiscreteGoalEnv Env>
 EvaluationResult evaluate_random(Env& env, int episodes, int horizon, Rng& rng) {
   const double uniform_entropy = std::log(double(Env::num_actions));
   return detail::run_evaluation(
       env, episodes, horizon, rng,
-      [&](const auto&, const auto&) { return std::pair{static_cast<int>(rng.below(Env::num_actions)), uniform_entropy}; },
+      [&](const auto&, const auto&, const auto&) {
+        return detail::Decision{static_cast<int>(rng.below(Env::num_actions)), uniform_entropy, false};
+      },
       [] {});
 }
 

@@ -1,6 +1,7 @@
 // What GCSL needs of a policy: compile-time dimensions matching the environment, a
 // parameter arena (for the optimizer, target copies and checkpoints), a loss-and-gradient
-// step on a relabelled batch, and acting on one (observation, goal) at a time.
+// step on a relabelled batch, and acting on one (observation, goal) at a time (and, to
+// check that the policy uses its goal, the same decision toward another goal).
 #pragma once
 
 #include <concepts>
@@ -27,6 +28,7 @@ concept GcslPolicy = requires(P policy, const P& const_policy, const typename P:
   { policy.reset_episode() };
   { policy.act(observation, goal, mode, rng) } -> std::same_as<int>;
   { policy.logits(observation, goal) };
+  { policy.logits_with_goal(goal) };  // the last logits() call's context toward another goal
 };
 
 // A policy that fits an environment: same dimensions, same number of discrete actions.

@@ -1,6 +1,7 @@
 // A terminal progress bar for training runs: steps, steps/s, ETA, latest success ratio
 // and loss, redrawn in place on a terminal at most a few times a second. It also warns,
-// on its own line, when an evaluation shows the policy collapsed to one constant action.
+// on its own line, when an evaluation shows the policy collapsed to one constant action or
+// acting regardless of its goal.
 #pragma once
 
 #include <cmath>
@@ -28,14 +29,21 @@ class ProgressBar {
                text.time_left, success, event.loss);
   }
 
-  // One warning line per evaluation that shows a collapse; the bar resumes below it.
+  // One warning line per evaluation that shows a collapse or a goal ignored; the bar resumes
+  // below it. A policy not trained yet is not judged: it acts as initialised (an untrained
+  // transformer's greedy action changes toward another goal at about 1% of decisions).
   template <class State>
   void on_evaluation(const EvaluationEvent& event, const State&) {
-    if (!collapsed(event.result, event.num_actions, collapse_)) return;
-    line_.print_line("warning: policy collapsed at step %lld: action %d taken %.1f%% of the time, "
-                     "entropy %.3f nats (uniform: %.3f)",
-                     static_cast<long long>(event.step), event.result.top_action, 100 * event.result.top_action_share,
-                     event.result.action_entropy, std::log(double(event.num_actions)));
+    if (event.gradient_steps == 0) return;
+    const auto step = static_cast<long long>(event.step);
+    if (collapsed(event.result, event.num_actions, collapse_))
+      line_.print_line("warning: policy collapsed at step %lld: action %d taken %.1f%% of the time, "
+                       "entropy %.3f nats (uniform: %.3f)",
+                       step, event.result.top_action, 100 * event.result.top_action_share, event.result.action_entropy,
+                       std::log(double(event.num_actions)));
+    else if (ignores_goal(event.result, event.num_actions, collapse_))
+      line_.print_line("warning: policy ignores its goal at step %lld: another goal changes %.1f%% of its actions",
+                       step, 100 * event.result.goal_sensitivity);
   }
 
   void on_finish(const TrainingSummary&) { line_.finish(); }

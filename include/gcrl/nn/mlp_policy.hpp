@@ -7,6 +7,7 @@
 #include <span>
 
 #include "gcrl/core/categorical.hpp"
+#include "gcrl/core/error.hpp"
 #include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/core/parameter_arena.hpp"
 #include "gcrl/core/random.hpp"
@@ -65,6 +66,15 @@ class MlpPolicy {
   const Logits& logits(const ObsVec& observation, const GoalVec& goal) {
     act_input_.resize(1, input_dim);
     for (int i = 0; i < ObsDim; ++i) act_input_(0, i) = S(observation[i]);
+    for (int i = 0; i < GoalDim; ++i) act_input_(0, ObsDim + i) = S(goal[i]);
+    last_logits_ = network_.forward(act_input_, act_workspace_).row(0);
+    return last_logits_;
+  }
+
+  // The last logits() call's observation toward another goal (the goal-sensitivity check).
+  template <class GoalVec>
+  const Logits& logits_with_goal(const GoalVec& goal) {
+    if (act_input_.rows() == 0) throw Error("logits_with_goal needs a logits() call first");
     for (int i = 0; i < GoalDim; ++i) act_input_(0, ObsDim + i) = S(goal[i]);
     last_logits_ = network_.forward(act_input_, act_workspace_).row(0);
     return last_logits_;

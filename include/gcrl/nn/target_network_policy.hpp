@@ -52,6 +52,10 @@ class TargetNetworkPolicy {
   const auto& logits(const ObsVec& observation, const GoalVec& goal) {
     return target_.logits(observation, goal);
   }
+  template <class GoalVec>
+  const auto& logits_with_goal(const GoalVec& goal) {
+    return target_.logits_with_goal(goal);
+  }
   template <class ObsVec, class GoalVec>
   int act(const ObsVec& observation, const GoalVec& goal, ActionMode mode, Rng& rng) {
     return target_.act(observation, goal, mode, rng);

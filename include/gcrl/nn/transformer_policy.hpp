@@ -369,11 +369,18 @@ class TransformerPolicy {
     history_.resize(max_history, obs_dim);  // once
     for (int i = 0; i < obs_dim; ++i) history_(history_count_, i) = S(observation[i]);
     ++history_count_;
+    act_goal_.input.resize(1, obs_dim + goal_dim);
+    for (int i = 0; i < obs_dim; ++i) act_goal_.input(0, i) = history_(history_count_ - 1, i);
+    return logits_with_goal(goal);
+  }
 
+  // The last logits() call's observation and history toward another goal; the history stays
+  // as it is (the goal-sensitivity check of evaluate.hpp).
+  template <class GoalVec>
+  const Logits& logits_with_goal(const GoalVec& goal) {
+    if (history_count_ == 0) throw Error("logits_with_goal needs a logits() call of this episode first");
     auto& ws = act_;
     begin(ws, 1, max_slots);
-    act_goal_.input.resize(1, obs_dim + goal_dim);
-    for (int i = 0; i < obs_dim; ++i) act_goal_.input(0, i) = S(observation[i]);
     for (int i = 0; i < goal_dim; ++i) act_goal_.input(0, obs_dim + i) = S(goal[i]);
     ws.goal_token = goal_mlp.forward(act_goal_.input, act_goal_.mlp);
     if constexpr (constrained)
