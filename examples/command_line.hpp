@@ -1,7 +1,9 @@
 // The example programs' command line: --NAME VALUE for every NAME with a default, --quiet,
 // --help and, for programs whose runs can be resumed, --resume DIR. A resumed run gets its
 // saved settings back (DIR/arguments.txt) and only the flags in `may_change_on_resume` may
-// differ from them, so a resume can never silently train a different run.
+// differ from them, so a resume can never silently train a different run. A program may also
+// take --evaluate DIR (evaluate_saved_runs): the saved settings again, with its own set of
+// flags that may change.
 #pragma once
 
 #include <cstdio>
@@ -37,6 +39,15 @@ struct CommandLine {
   std::set<std::string> resumable;
   bool quiet = false;
   std::string resume;
+  bool takes_evaluate = false;
+  std::set<std::string> evaluable;
+  std::string evaluate;
+
+  // Also accept --evaluate DIR, on which only the flags in may_change_on_evaluate may change.
+  void evaluate_saved_runs(std::set<std::string> may_change_on_evaluate) {
+    takes_evaluate = true;
+    evaluable = std::move(may_change_on_evaluate);
+  }
 
   [[noreturn]] void fail(const std::string& message) const {
     std::fprintf(stderr, "%s: %s\n\n%s", program, message.c_str(), usage);
@@ -94,10 +105,13 @@ struct CommandLine {
       if (flag.rfind("--", 0) != 0) fail("unexpected argument '" + flag + "'");
       const std::string name = flag.substr(2);
       const bool is_resume = takes_resume && name == "resume";
-      if (!is_resume && !values.count(name)) fail("unknown option '" + flag + "'");
+      const bool is_evaluate = takes_evaluate && name == "evaluate";
+      if (!is_resume && !is_evaluate && !values.count(name)) fail("unknown option '" + flag + "'");
       if (i + 1 >= arguments.size()) fail("option '" + flag + "' needs a value");
       if (is_resume)
         resume = arguments[++i];
+      else if (is_evaluate)
+        evaluate = arguments[++i];
       else
         values[name] = arguments[++i];
       given.insert(name);
@@ -105,14 +119,24 @@ struct CommandLine {
     return given;
   }
 
-  // Parses the command line; with --resume DIR, loads DIR/arguments.txt under it.
+  // Parses the command line; with --resume DIR or --evaluate DIR, loads DIR/arguments.txt
+  // under it.
   void parse_command_line(int argc, char** argv) {
     const std::vector<std::string> arguments(argv + 1, argv + argc);
     const auto given = parse(arguments);
-    if (resume.empty()) return;
-    const auto path = std::filesystem::path(resume) / "arguments.txt";
+    if (!resume.empty() && !evaluate.empty()) fail("--resume and --evaluate cannot go together");
+    if (!resume.empty()) load_saved_settings("resume", resume, resumable, given);
+    if (!evaluate.empty()) load_saved_settings("evaluate", evaluate, evaluable, given);
+  }
+
+  // The settings saved in folder/arguments.txt under the command line's; a given flag outside
+  // may_change must agree with them.
+  void load_saved_settings(const std::string& folder_flag, const std::string& folder,
+                           const std::set<std::string>& may_change, const std::set<std::string>& given) {
+    const auto path = std::filesystem::path(folder) / "arguments.txt";
     std::ifstream in(path);
-    if (!in) fail("cannot resume: '" + path.string() + "' not found (not a " + program + " output folder?)");
+    if (!in)
+      fail("cannot " + folder_flag + ": '" + path.string() + "' not found (not a " + program + " output folder?)");
     const auto command_line = values;
     for (std::string line; std::getline(in, line);) {  // NAME VALUE, the value to the line's end
       const auto space = line.find(' ');
@@ -120,12 +144,13 @@ struct CommandLine {
       if (space != std::string::npos && values.count(name)) values[name] = line.substr(space + 1);
     }
     for (const auto& flag : given) {
-      if (flag == "resume") continue;
-      if (!resumable.count(flag) && command_line.at(flag) != values.at(flag))
-        fail("--" + flag + " cannot change on --resume (the run was started with '" + values.at(flag) + "')");
+      if (flag == folder_flag) continue;
+      if (!may_change.count(flag) && command_line.at(flag) != values.at(flag))
+        fail("--" + flag + " cannot change on --" + folder_flag + " (the run was started with '" + values.at(flag) +
+             "')");
       values[flag] = command_line.at(flag);
     }
-    values["out"] = resume;
+    values["out"] = folder;
   }
 
   void save(const std::filesystem::path& path) const {

@@ -2,6 +2,7 @@
 //
 //   gcsl --env pointmass-empty --policy mlp --steps 200000 --seed 0 --out runs/empty-0
 //   gcsl --resume runs/empty-0            (continues an interrupted run)
+//   gcsl --evaluate runs/empty-0          (evaluates its latest checkpoint on fresh episodes)
 //
 // Writes OUT/curve.csv, OUT/checkpoint.safetensors (the whole run), OUT/policy.safetensors
 // (the final weights, PyTorch state_dict names) and OUT/summary.json. The run's settings are

@@ -32,6 +32,8 @@ inline const char* const usage = R"(usage: gcsl [options]
   --threads N          threads for the matrix products             (default 1)
   --resume DIR         continue the run saved in DIR (its settings; --steps may extend
                        it, --threads may change)
+  --evaluate DIR       evaluate the acting network of DIR's latest checkpoint on fresh
+                       episodes and print the result (--eval-episodes, --seed may change)
   --quiet              no progress bar
   --help               this text
 )";
@@ -39,7 +41,7 @@ inline const char* const usage = R"(usage: gcsl [options]
 using examples::CommandLine;
 
 inline CommandLine command_line() {
-  return CommandLine("gcsl", usage,
+  CommandLine options("gcsl", usage,
                      {{"env", "pointmass-empty"},
                       {"policy", "mlp"},
                       {"steps", "200000"},
@@ -50,6 +52,8 @@ inline CommandLine command_line() {
                       {"threads", "1"},
                       {"out", ""}},
                      {"steps", "threads"});
+  options.evaluate_saved_runs({"eval-episodes", "seed", "threads"});
+  return options;
 }
 
 [[noreturn]] inline void fail(const std::string& message) {
@@ -74,9 +78,49 @@ inline void write_summary(const std::filesystem::path& path, const gcrl::algo::T
   gcrl::replace_file_with_text(path, buffer);
 }
 
+// --evaluate DIR: the network that acts (the target with +tgt) at DIR's latest checkpoint,
+// on --eval-episodes fresh greedy episodes drawn from --seed; the run itself is untouched.
+template <class Env, class Policy>
+int evaluate_saved(const CommandLine& options) {
+  namespace algo = gcrl::algo;
+  const std::filesystem::path folder = options.values.at("out");
+  const auto checkpoint_path = folder / "checkpoint.safetensors";
+  if (!std::filesystem::exists(checkpoint_path))
+    fail("cannot evaluate: no checkpoint at '" + checkpoint_path.string() + "'");
+  const auto seed = static_cast<std::uint64_t>(options.integer("seed", 0));
+  const int episodes = static_cast<int>(options.integer("eval-episodes", 1));
+  gcrl::nn::set_num_threads(static_cast<int>(options.integer("threads", 1)));
+  gcrl::Rng rng(seed);
+  Policy policy(rng);
+  auto file = gcrl::SafetensorsFile::load(checkpoint_path);
+  if (!file.metadata().count("format") || file.metadata("format") != "gcrl.gcsl.run")
+    throw gcrl::Error(checkpoint_path.string() + ": not a gcrl GCSL run checkpoint");
+  constexpr bool target_acts = requires { policy.target(); };
+  auto& acting = [&]() -> auto& {
+    if constexpr (target_acts) return policy.target().parameters();
+    else return policy.parameters();
+  }();
+  gcrl::nn::commit_parameters(acting, gcrl::nn::stage_parameters(file, acting, target_acts ? "target." : "policy."));
+  const auto step = file.read_vector<std::int64_t>("counters").at(0);
+
+  Env env;
+  const auto result = algo::evaluate(env, policy, episodes, algo::gcsl::Config{}.horizon, rng);
+  std::printf("%s at step %lld (%s acting), %d episodes: success ratio %.3f, final distance %.4f, action entropy "
+              "%.3f nats, top action %d at %.1f%%, goal sensitivity %.3f\n",
+              folder.c_str(), static_cast<long long>(step), target_acts ? "target network" : "policy", episodes,
+              result.success_ratio, result.final_distance, result.action_entropy, result.top_action,
+              100 * result.top_action_share, result.goal_sensitivity);
+  if (algo::collapsed(result, Env::num_actions))
+    std::printf("warning: collapsed to one near-certain action\n");
+  else if (algo::ignores_goal(result, Env::num_actions))
+    std::printf("warning: ignores its goal\n");
+  return 0;
+}
+
 template <class Env, class Policy>
 int run(const CommandLine& options) {
   namespace algo = gcrl::algo;
+  if (!options.evaluate.empty()) return evaluate_saved<Env, Policy>(options);
   const auto seed = static_cast<std::uint64_t>(options.integer("seed", 0));
   algo::gcsl::Config config;
   config.total_steps = options.integer("steps", 1);

@@ -210,9 +210,9 @@ TEST_CASE("ignores_goal fires on a goal-blind policy however varied, not on a go
   CHECK(ignores_goal(barely, 9, CollapseCriteria{0.75, 0.1, 0.07}));
 }
 
-// One more evaluation of recorded runs at 200k steps (docs/results.md, session 13): the two
-// goal-last full decoders (sampled and argmax collection) against the healthy lunar runs with
-// the lowest sensitivity (gated+tgt+vr, the MLP).
+// Recorded runs at 200k steps, evaluated by `gcsl --evaluate` (docs/results.md, session 13):
+// the two goal-last full decoders (sampled and argmax collection) against the healthy lunar
+// runs with the lowest sensitivity (gated+tgt+vr, the MLP).
 TEST_CASE("ignores_goal: the recorded goal-last runs do, the recorded healthy ones do not") {
   auto evaluation = [](double sensitivity) {
     EvaluationResult result;
@@ -221,8 +221,8 @@ TEST_CASE("ignores_goal: the recorded goal-last runs do, the recorded healthy on
     return result;
   };
   CHECK(ignores_goal(evaluation(0.0), 4));
-  CHECK_FALSE(ignores_goal(evaluation(0.494), 4));
-  CHECK_FALSE(ignores_goal(evaluation(0.507), 4));
+  CHECK_FALSE(ignores_goal(evaluation(0.486), 4));
+  CHECK_FALSE(ignores_goal(evaluation(0.558), 4));
 }
 
 TEST_CASE("the goal-sensitivity check leaves the evaluation's episodes as they were") {

@@ -58,4 +58,27 @@ kill_and_resume gated --env pointmass-empty --policy gated+tgt+vr --steps 2000 -
 # A resume continues the saved run: a flag that would make it another run is refused.
 expect_refusal "--env cannot change on --resume" --resume "$work/mlp-killed" --env door
 grep -q '"final_success_ratio"' "$work/mlp-whole/summary.json" || fail "summary lacks final_success_ratio"
+
+# --evaluate DIR: the saved acting network on fresh episodes, the same each time, the run untouched.
+evaluate_twice() {  # folder expected-text: prints the goal sensitivity
+  local before; before=$(cat "$1"/* | md5sum)
+  "$gcsl" --evaluate "$1" --eval-episodes 20 > "$work/e1.txt" 2>&1 || fail "--evaluate $1 failed: $(cat "$work/e1.txt")"
+  "$gcsl" --evaluate "$1" --eval-episodes 20 > "$work/e2.txt" 2>&1
+  cmp -s "$work/e1.txt" "$work/e2.txt" || fail "--evaluate $1 is not repeatable"
+  grep -q -- "$2" "$work/e1.txt" || fail "--evaluate $1 did not say '$2': $(cat "$work/e1.txt")"
+  [[ "$(cat "$1"/* | md5sum)" == "$before" ]] || fail "--evaluate changed $1"
+  sed -n 's/.*goal sensitivity \([0-9.]*\).*/\1/p' "$work/e1.txt"
+}
+# Trained weights, not the initialisation's, act: an untrained policy's goal sensitivity is about 0.01.
+for run in "mlp-whole:at step 6000 (policy acting), 20 episodes: success ratio" \
+           "gated-whole:at step 2000 (target network acting), 20 episodes: success ratio"; do
+  sensitivity=$(evaluate_twice "$work/${run%%:*}" "${run#*:}")
+  awk -v s="$sensitivity" 'BEGIN { exit !(s > 0.2) }' || fail "--evaluate ${run%%:*}: goal sensitivity $sensitivity"
+done
+"$gcsl" --evaluate "$work/mlp-whole" --eval-episodes 20 > "$work/e3.txt"
+"$gcsl" --evaluate "$work/mlp-whole" --seed 9 --eval-episodes 20 > "$work/e4.txt"
+cmp -s "$work/e3.txt" "$work/e4.txt" && fail "--evaluate --seed 9 gave the episodes of the run's seed"
+expect_refusal "cannot evaluate" --evaluate "$work/nothing-here"
+expect_refusal "--env cannot change on --evaluate" --evaluate "$work/mlp-whole" --env door
+expect_refusal "--resume and --evaluate cannot go together" --evaluate "$work/mlp-whole" --resume "$work/mlp-whole"
 echo "test_gcsl_cli: passed"
