@@ -92,16 +92,8 @@ int evaluate_saved(const CommandLine& options) {
   gcrl::nn::set_num_threads(static_cast<int>(options.integer("threads", 1)));
   gcrl::Rng rng(seed);
   Policy policy(rng);
-  auto file = gcrl::SafetensorsFile::load(checkpoint_path);
-  if (!file.metadata().count("format") || file.metadata("format") != "gcrl.gcsl.run")
-    throw gcrl::Error(checkpoint_path.string() + ": not a gcrl GCSL run checkpoint");
-  constexpr bool target_acts = requires { policy.target(); };
-  auto& acting = [&]() -> auto& {
-    if constexpr (target_acts) return policy.target().parameters();
-    else return policy.parameters();
-  }();
-  gcrl::nn::commit_parameters(acting, gcrl::nn::stage_parameters(file, acting, target_acts ? "target." : "policy."));
-  const auto step = file.read_vector<std::int64_t>("counters").at(0);
+  const auto step = algo::gcsl::load_acting_weights(checkpoint_path, policy);
+  constexpr bool target_acts = requires { policy.target_parameters(); };
 
   Env env;
   const auto result = algo::evaluate(env, policy, episodes, algo::gcsl::Config{}.horizon, rng);

@@ -1,5 +1,6 @@
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <limits>
 
@@ -114,6 +115,34 @@ TEST_CASE("GCSL: a checkpoint of another policy or config is refused and changes
   bigger.buffer_capacity = 1000;
   CHECK_THROWS_WITH_AS(gcsl::train(env, policy, bigger, rng, NoObserver{}, dir / "checkpoint.safetensors"),
                        doctest::Contains("buffer capacity"), gcrl::Error);
+}
+
+TEST_CASE("GCSL: load_acting_weights reads the network that acts, and refuses another model unchanged") {
+  const auto dir = temp_dir("acting");
+  Env env;
+  Rng rng(2);
+  nn::TargetNetworkPolicy<SmallPolicy> trained(rng);
+  CheckpointWriter checkpoint(dir / "checkpoint.safetensors");
+  gcsl::train(env, trained, short_config(4'000), rng, checkpoint);
+  const auto target = trained.target_parameters().values();
+  const auto online = trained.parameters().values();
+  CHECK(std::vector<float>(target.begin(), target.end()) != std::vector<float>(online.begin(), online.end()));
+
+  Rng other_rng(3);
+  nn::TargetNetworkPolicy<SmallPolicy> with_target(other_rng);
+  CHECK(gcsl::load_acting_weights(dir / "checkpoint.safetensors", with_target) == 4'000);
+  const auto loaded = with_target.target_parameters().values();
+  CHECK(std::equal(loaded.begin(), loaded.end(), target.begin(), target.end()));
+  SmallPolicy plain(other_rng);  // without a target, the checkpoint's online weights act
+  gcsl::load_acting_weights(dir / "checkpoint.safetensors", plain);
+  CHECK(std::equal(plain.parameters().values().begin(), plain.parameters().values().end(), online.begin(), online.end()));
+
+  nn::MlpPolicy<float, 2, 2, 9, 32, 16> other(other_rng);
+  const auto before = other.parameters().values()[0];
+  CHECK_THROWS_AS(gcsl::load_acting_weights(dir / "checkpoint.safetensors", other), gcrl::Error);
+  CHECK(other.parameters().values()[0] == before);
+  CHECK_THROWS_WITH_AS(gcsl::load_acting_weights(dir / "nothing.safetensors", plain), doctest::Contains("nothing"),
+                       gcrl::Error);
 }
 
 TEST_CASE("GCSL: a NaN loss stops training with the step named; the last good checkpoint stays") {

@@ -24,6 +24,7 @@
 #include "gcrl/core/safetensors.hpp"
 #include "gcrl/env/goal_env.hpp"
 #include "gcrl/nn/adam.hpp"
+#include "gcrl/nn/checkpoint.hpp"
 #include "gcrl/nn/gradient_clipping.hpp"
 
 namespace gcrl::algo::gcsl {
@@ -62,6 +63,29 @@ struct Config {
   }
 };
 
+// The metadata "format" of a run checkpoint.
+inline constexpr const char* checkpoint_format = "gcrl.gcsl.run";
+
+inline SafetensorsFile open_checkpoint(const std::filesystem::path& path) {
+  auto file = SafetensorsFile::load(path);
+  if (!file.metadata().count("format") || file.metadata("format") != checkpoint_format)
+    throw Error(path.string() + ": not a gcrl GCSL run checkpoint");
+  return file;
+}
+
+// Loads the weights that act from a run checkpoint into `policy` (the EMA target of a
+// TargetNetworkPolicy, else the policy's own), to evaluate or deploy it; returns the
+// checkpoint's step. A checkpoint of another model is refused with the policy unchanged.
+template <class Policy>
+std::int64_t load_acting_weights(const std::filesystem::path& path, Policy& policy) {
+  auto file = open_checkpoint(path);
+  if constexpr (requires { policy.target_parameters(); })
+    nn::commit_parameters(policy.target_parameters(), nn::stage_parameters(file, policy.target_parameters(), "target."));
+  else
+    nn::commit_parameters(policy.parameters(), nn::stage_parameters(file, policy.parameters(), "policy."));
+  return file.read_vector<std::int64_t>("counters").at(0);
+}
+
 // Everything a run owns besides the environment and the policy: the buffer, the
 // optimizer, the random streams and the counters. save() and load() make a checkpoint of
 // all of it (with the policy's weights), so a resumed run continues exactly.
@@ -91,7 +115,7 @@ class Run {
 
   void save(const std::filesystem::path& path) const {
     SafetensorsWriter writer;
-    writer.add_metadata("format", "gcrl.gcsl.run");
+    writer.add_metadata("format", checkpoint_format);
     writer.add_metadata("format_version", std::to_string(format_version));
     for (const auto& tensor : policy_.parameters().tensors())
       writer.add("policy." + tensor.name, tensor.shape, policy_.parameters().value_of(tensor));
@@ -119,9 +143,7 @@ class Run {
   // Restores a run saved by save(); refuses a checkpoint of another configuration or model
   // without changing anything.
   void load(const std::filesystem::path& path) {
-    auto file = SafetensorsFile::load(path);
-    if (!file.metadata().count("format") || file.metadata("format") != "gcrl.gcsl.run")
-      throw Error(path.string() + ": not a gcrl GCSL run checkpoint");
+    auto file = open_checkpoint(path);
     const auto config = file.read_vector<std::int64_t>("config");
     if (config.size() != 4 || config[0] != config_.horizon || config[1] != config_.buffer_capacity)
       throw Error(path.string() + ": the checkpoint's horizon / buffer capacity differ from this run's config");
