@@ -69,7 +69,7 @@ evaluate_twice() {  # folder expected-text: prints the goal sensitivity
   [[ "$(cat "$1"/* | md5sum)" == "$before" ]] || fail "--evaluate changed $1"
   sed -n 's/.*goal sensitivity \([0-9.]*\).*/\1/p' "$work/e1.txt"
 }
-# Trained weights, not the initialisation's, act: an untrained policy's goal sensitivity is about 0.01.
+# Trained weights, not the initialisation's, act: untrained transformers measured 0-0.012 goal sensitivity.
 for run in "mlp-whole:at step 6000 (policy acting), 20 episodes: success ratio" \
            "gated-whole:at step 2000 (target network acting), 20 episodes: success ratio"; do
   sensitivity=$(evaluate_twice "$work/${run%%:*}" "${run#*:}")

@@ -117,15 +117,11 @@ class Run {
     SafetensorsWriter writer;
     writer.add_metadata("format", checkpoint_format);
     writer.add_metadata("format_version", std::to_string(format_version));
-    for (const auto& tensor : policy_.parameters().tensors())
-      writer.add("policy." + tensor.name, tensor.shape, policy_.parameters().value_of(tensor));
+    nn::write_parameters(writer, policy_.parameters(), "policy.");
     writer.add("optimizer.first_moment", {std::int64_t(optimizer_.first_moment().size())}, optimizer_.first_moment());
     writer.add("optimizer.second_moment", {std::int64_t(optimizer_.second_moment().size())},
                optimizer_.second_moment());
-    if constexpr (has_target) {
-      for (const auto& tensor : policy_.target_parameters().tensors())
-        writer.add("target." + tensor.name, tensor.shape, policy_.target_parameters().value_of(tensor));
-    }
+    if constexpr (has_target) nn::write_parameters(writer, policy_.target_parameters(), "target.");
     if constexpr (has_dropout_streams) {
       const auto words = dropout_stream_words();
       writer.add("policy_rng", {std::int64_t(words.size())}, words);
@@ -148,20 +144,9 @@ class Run {
     if (config.size() != 4 || config[0] != config_.horizon || config[1] != config_.buffer_capacity)
       throw Error(path.string() + ": the checkpoint's horizon / buffer capacity differ from this run's config");
     // Read into staging copies first: a refused checkpoint changes nothing.
-    std::vector<S> parameters(policy_.parameters().values().begin(), policy_.parameters().values().end());
-    for (const auto& tensor : policy_.parameters().tensors()) {
-      if (!file.contains("policy." + tensor.name))
-        throw Error(path.string() + ": tensor 'policy." + tensor.name +
-                    "' is missing: the checkpoint is of another policy");
-      file.read("policy." + tensor.name, tensor.shape, std::span<S>(parameters.data() + tensor.offset, tensor.size));
-    }
+    const auto parameters = nn::stage_parameters(file, policy_.parameters(), "policy.");
     std::vector<S> target;
-    if constexpr (has_target) {
-      auto& arena = policy_.target_parameters();
-      target.assign(arena.values().begin(), arena.values().end());
-      for (const auto& tensor : arena.tensors())
-        file.read("target." + tensor.name, tensor.shape, std::span<S>(target.data() + tensor.offset, tensor.size));
-    }
+    if constexpr (has_target) target = nn::stage_parameters(file, policy_.target_parameters(), "target.");
     std::vector<std::uint64_t> dropout_words;
     if constexpr (has_dropout_streams) {
       dropout_words = file.read_vector<std::uint64_t>("policy_rng");
@@ -181,8 +166,8 @@ class Run {
       throw Error(path.string() + ": malformed run state");
     file.require_all_consumed();
 
-    std::copy(parameters.begin(), parameters.end(), policy_.parameters().values().begin());
-    if constexpr (has_target) std::copy(target.begin(), target.end(), policy_.target_parameters().values().begin());
+    nn::commit_parameters(policy_.parameters(), parameters);
+    if constexpr (has_target) nn::commit_parameters(policy_.target_parameters(), target);
     if constexpr (has_dropout_streams) {
       std::size_t i = 0;
       policy_.for_each_rng([&](Rng& stream) {

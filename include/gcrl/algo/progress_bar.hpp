@@ -30,8 +30,8 @@ class ProgressBar {
   }
 
   // One warning line per evaluation that shows a collapse or a goal ignored; the bar resumes
-  // below it. A policy not trained yet is not judged: it acts as initialised (an untrained
-  // transformer's greedy action changes toward another goal at about 1% of decisions).
+  // below it. A policy not trained yet is not judged: it acts as initialised (untrained
+  // transformers measured 0-1.2% goal sensitivity, docs/results.md).
   template <class State>
   void on_evaluation(const EvaluationEvent& event, const State&) {
     if (event.gradient_steps == 0) return;
