@@ -26,11 +26,13 @@ struct FixedPolicy {
 
   Logits make_logits;
   ParameterArena<float> arena{0};
+  PredictedActions<num_actions> no_predictions{};
   Vec<double, obs_dim> last_observation = Vec<double, obs_dim>::Zero();
 
   ParameterArena<float>& parameters() { return arena; }
   const ParameterArena<float>& parameters() const { return arena; }
   double accumulate_gradients(const Batch&) { return 0.0; }
+  const PredictedActions<num_actions>& batch_predictions() const { return no_predictions; }
   void reset_episode() {}
   Vec<float, num_actions> logits(const Vec<double, obs_dim>& observation, const Vec<double, goal_dim>& goal) {
     last_observation = observation;

@@ -42,6 +42,50 @@ struct PoisonedPolicy : SmallPolicy {
   }
 };
 
+// Reports one action for every row of every batch: what a collapsed policy's training looks like.
+struct OneActionPredictions : SmallPolicy {
+  explicit OneActionPredictions(Rng& rng) : SmallPolicy(rng) {
+    Rows<float, 9> logits = Rows<float, 9>::Zero(8, 9);
+    logits.col(4).setOnes();
+    one_action.add(logits);
+  }
+  const PredictedActions<9>& batch_predictions() const { return one_action; }
+  PredictedActions<9> one_action;
+};
+
+// Keeps every evaluation event.
+struct EventLog {
+  std::vector<EvaluationEvent> events;
+  template <class State>
+  void on_evaluation(const EvaluationEvent& event, const State&) { events.push_back(event); }
+};
+
+// Rewrites a run checkpoint as the format before the prediction statistics wrote it: 6
+// counters and 2 reals.
+void write_older_checkpoint(const std::filesystem::path& from, const std::filesystem::path& to) {
+  auto file = SafetensorsFile::load(from);
+  SafetensorsWriter writer;
+  for (const auto& [key, value] : file.metadata()) writer.add_metadata(key, value);
+  for (const auto& [name, entry] : file.tensors()) {
+    auto copy = [&](auto type) {
+      auto values = file.read_vector<decltype(type)>(name);
+      if (name == "counters") values.resize(6);
+      if (name == "reals") values.resize(2);
+      const Shape shape = name == "counters" || name == "reals" ? Shape{std::int64_t(values.size())} : entry.shape;
+      writer.add(name, shape, values);
+    };
+    switch (entry.dtype) {
+      case DType::F64: copy(double{}); break;
+      case DType::F32: copy(float{}); break;
+      case DType::I64: copy(std::int64_t{}); break;
+      case DType::I32: copy(std::int32_t{}); break;
+      case DType::U64: copy(std::uint64_t{}); break;
+      case DType::U8: copy(std::uint8_t{}); break;
+    }
+  }
+  writer.save(to);
+}
+
 struct CountingObserver {
   int evaluations = 0;
   int progress = 0;
@@ -96,6 +140,71 @@ TEST_CASE("GCSL: an interrupted run resumed from its checkpoint ends exactly as 
   const auto a = uninterrupted.parameters().values();
   const auto b = resumed.parameters().values();
   CHECK(std::equal(a.begin(), a.end(), b.begin()));
+}
+
+TEST_CASE("GCSL: each evaluation reports what the training batches predicted since the last one") {
+  Env env;
+  auto config = short_config(16'000);
+  config.explore_steps = 4'000;
+  config.buffer_capacity = 2'000;
+  config.batch_size = 128;
+  config.updates_per_episode = 25;
+  Rng rng(9);
+  SmallPolicy policy(rng);
+  EventLog log;
+  gcsl::train(env, policy, config, rng, log);
+  REQUIRE(log.events.size() == 9);  // steps 0, 2k, ..., 16k
+  CHECK(log.events[0].batch_distinct_actions == 0.0);  // no update yet
+  CHECK(log.events[0].batch_top_action_share == 0.0);
+  for (std::size_t i = 1; i < log.events.size(); ++i) {
+    CAPTURE(i);
+    CHECK(log.events[i].batch_distinct_actions >= 1.0);
+    CHECK(log.events[i].batch_distinct_actions <= 9.0);
+    CHECK(log.events[i].batch_top_action_share > 1.0 / 9.0);
+    CHECK(log.events[i].batch_top_action_share <= 1.0);
+  }
+  // Trained (measured: success 0.8, 4.26 distinct actions per batch, top share 0.50), its
+  // predictions follow the goals; the one-action policy below stays at 1 and 100%.
+  const auto& trained = log.events.back();
+  REQUIRE(trained.result.success_ratio >= 0.5);
+  CHECK(trained.batch_distinct_actions >= 3.0);
+  CHECK(trained.batch_top_action_share < 0.75);
+
+  Rng collapsed_rng(9);
+  OneActionPredictions collapsed(collapsed_rng);
+  EventLog collapsed_log;
+  gcsl::train(env, collapsed, config, collapsed_rng, collapsed_log);
+  for (std::size_t i = 1; i < collapsed_log.events.size(); ++i) {
+    CHECK(collapsed_log.events[i].batch_distinct_actions == 1.0);
+    CHECK(collapsed_log.events[i].batch_top_action_share == 1.0);
+  }
+}
+
+TEST_CASE("GCSL: a checkpoint from before the prediction statistics resumes exactly") {
+  const auto dir = temp_dir("older");
+  const auto config = short_config(6'000);
+  Env env_a, env_b;
+  Rng rng_a(5);
+  SmallPolicy uninterrupted(rng_a);
+  gcsl::train(env_a, uninterrupted, config, rng_a);
+
+  Rng rng_b(5);
+  SmallPolicy first_half(rng_b);
+  auto half = config;
+  half.total_steps = 4'000;
+  CheckpointWriter checkpoint(dir / "checkpoint.safetensors");
+  gcsl::train(env_b, first_half, half, rng_b, checkpoint);
+  write_older_checkpoint(dir / "checkpoint.safetensors", dir / "older.safetensors");
+
+  Rng fresh(1);
+  SmallPolicy resumed(fresh);
+  EventLog log;
+  gcsl::train(env_b, resumed, config, fresh, log, dir / "older.safetensors");
+  const auto a = uninterrupted.parameters().values();
+  const auto b = resumed.parameters().values();
+  CHECK(std::equal(a.begin(), a.end(), b.begin()));
+  REQUIRE(!log.events.empty());
+  CHECK(log.events.back().batch_distinct_actions >= 2.0);
 }
 
 TEST_CASE("GCSL: a checkpoint of another policy or config is refused and changes nothing") {

@@ -6,6 +6,7 @@
 
 #include "gcrl/core/categorical.hpp"
 #include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/core/predicted_actions.hpp"
 #include "gcrl/core/random.hpp"
 #include "gcrl/core/tensor.hpp"
 #include "gcrl/core/whole_file.hpp"
@@ -62,6 +63,37 @@ TEST_CASE("categorical: sampling follows the softmax; entropy and argmax") {
   RowVec<double, 9> uniform = RowVec<double, 9>::Constant(3.0);
   CHECK(softmax_entropy(uniform) == doctest::Approx(std::log(9.0)));
   CHECK(select_action(logits, ActionMode::Greedy, rng) == 2);
+}
+
+TEST_CASE("PredictedActions: the argmax of each row, its distinct actions and the top share") {
+  PredictedActions<3> predicted;
+  CHECK(predicted.rows() == 0);
+  CHECK(predicted.distinct() == 0);
+  CHECK(predicted.top_share() == 0.0);
+  Rows<float, 3> logits(4, 3);
+  logits << 0.1f, 2.0f, -1.0f,  //
+      3.0f, 0.0f, 0.0f,         //
+      -5.0f, 1.0f, 0.5f,        //
+      0.0f, 0.0f, 0.2f;
+  predicted.add(logits);
+  CHECK(predicted.count(0) == 1);
+  CHECK(predicted.count(1) == 2);
+  CHECK(predicted.count(2) == 1);
+  CHECK(predicted.distinct() == 3);
+  CHECK(predicted.top_share() == doctest::Approx(0.5));
+  PredictedActions<3> collapsed;
+  Rows<float, 3> same(5, 3);
+  same.setZero();
+  same.col(2).setConstant(1.0f);
+  collapsed.add(same);
+  CHECK(collapsed.distinct() == 1);
+  CHECK(collapsed.top_share() == 1.0);
+  predicted.add(collapsed);  // merging counts (two threads' halves)
+  CHECK(predicted.rows() == 9);
+  CHECK(predicted.count(2) == 6);
+  CHECK(predicted.top_share() == doctest::Approx(6.0 / 9.0));
+  predicted.clear();
+  CHECK(predicted.rows() == 0);
 }
 
 TEST_CASE("parameter arena: aligned named tensors, overflow is an error") {

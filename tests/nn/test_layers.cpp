@@ -274,6 +274,33 @@ TEST_CASE("MlpPolicy on two threads: the batch split in halves gives one thread'
   }
 }
 
+TEST_CASE("MlpPolicy: the batch's predicted actions are the argmax of each row's logits, on one thread or two") {
+  using Policy = MlpPolicy<float, 4, 4, 9, 400, 300>;
+  Rng rng(32);
+  Policy policy(rng);
+  const int size = 256;
+  Policy::Batch batch;
+  batch.resize(size, 1, false);
+  PredictedActions<9> expected;
+  for (int r = 0; r < size; ++r) {
+    for (int i = 0; i < 4; ++i) batch.observations(r, i) = float(rng.normal());
+    for (int i = 0; i < 4; ++i) batch.goals(r, i) = float(rng.normal());
+    batch.actions[std::size_t(r)] = int(rng.below(9));
+    expected.add(policy.logits(batch.observations.row(r), batch.goals.row(r)));
+  }
+  for (const int threads : {1, 2}) {
+    set_num_threads(threads);
+    policy.parameters().zero_grad();
+    policy.accumulate_gradients(batch);
+    const auto& predicted = policy.batch_predictions();
+    CAPTURE(threads);
+    CHECK(predicted.rows() == size);
+    for (int a = 0; a < 9; ++a) CHECK(predicted.count(a) == expected.count(a));
+  }
+  set_num_threads(1);
+  CHECK(expected.distinct() >= 2);
+}
+
 TEST_CASE("Bf16Actor: logits close to fp32, greedy actions agree, sync picks up new weights") {
   check_acting_copy<Bf16Actor>("bf16", 0.01, 0.02);  // measured: worst error ≤ 0.0026
 }

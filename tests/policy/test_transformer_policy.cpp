@@ -290,6 +290,41 @@ TEST_CASE("transformer policy: acting from the episode's history equals the trai
   check_acting_matches_training<TinyFullGoalLast<false>>();
 }
 
+namespace {
+// batch_predictions() counts the argmax of every decoded row's training logits: one row per
+// sample, or with full decoding one per action from s_k to the goal state.
+template <class Config>
+void check_batch_predictions() {
+  using Policy = TransformerPolicy<double, TinyEnv, Config>;
+  Rng rng(13);
+  Policy policy(rng);
+  const auto batch = random_batch<Policy>(24, rng);
+  // The head's bias set to cancel the decoded tokens' mean spreads the argmax over the actions
+  // (at initialisation the rows' common part picks one); the forward has no dropout.
+  loss_only(policy, batch);
+  policy.action_head.bias = -policy.decoded_tokens().colwise().mean() * policy.action_head.weight.transpose();
+  loss_only(policy, batch);
+  const auto& decoded = policy.decoded_tokens();
+  const Rows<double, TinyEnv::num_actions> logits =
+      (decoded * policy.action_head.weight.transpose()).rowwise() + policy.action_head.bias;
+  PredictedActions<TinyEnv::num_actions> expected;
+  expected.add(logits);
+  std::int64_t rows = 0;
+  for (int b = 0; b < batch.size(); ++b)
+    rows += Policy::full ? batch.goal_index[std::size_t(b)] - batch.current_index[std::size_t(b)] : 1;
+  const auto& predicted = policy.batch_predictions();
+  CHECK(predicted.rows() == rows);
+  for (int a = 0; a < TinyEnv::num_actions; ++a) CHECK(predicted.count(a) == expected.count(a));
+  CHECK(predicted.distinct() >= 2);  // not a vacuous comparison
+}
+}  // namespace
+
+TEST_CASE("transformer policy: the batch's predicted actions are the argmax of its training logits") {
+  check_batch_predictions<TinyConfig<Decoding::Sequence, GoalMixing::Gated, false>>();
+  check_batch_predictions<TinyConfig<Decoding::Constrained, GoalMixing::Base, true>>();
+  check_batch_predictions<TinyConfig<Decoding::Full, GoalMixing::Base, false>>();
+}
+
 TEST_CASE("transformer policy: the history keeps the last MaxHistory observations") {
   using Policy = TransformerPolicy<double, TinyEnv, TinyConfig<Decoding::Sequence, GoalMixing::Base, false>>;
   Rng rng(2);

@@ -107,6 +107,29 @@ class Run {
   RunClock clock;
   double loss_sum = 0.0;             // since the previous evaluation
   std::int64_t loss_count = 0;
+  // What the training batches predicted since the previous evaluation: sums over
+  // `prediction_count` gradient steps of each batch's distinct actions and top-action share.
+  double distinct_predictions_sum = 0.0;
+  double top_prediction_share_sum = 0.0;
+  std::int64_t prediction_count = 0;
+
+  template <int NumActions>
+  void count_predictions(const PredictedActions<NumActions>& predicted) {
+    distinct_predictions_sum += predicted.distinct();
+    top_prediction_share_sum += predicted.top_share();
+    ++prediction_count;
+  }
+  // The interval's means (0 before any update), and a fresh interval.
+  double mean_distinct_predictions() const {
+    return prediction_count ? distinct_predictions_sum / double(prediction_count) : 0.0;
+  }
+  double mean_top_prediction_share() const {
+    return prediction_count ? top_prediction_share_sum / double(prediction_count) : 0.0;
+  }
+  void begin_interval() {
+    loss_sum = distinct_predictions_sum = top_prediction_share_sum = 0.0;
+    loss_count = prediction_count = 0;
+  }
 
   Rng& rng() { return rng_; }
   Rng& evaluation_rng() { return evaluation_rng_; }
@@ -128,9 +151,10 @@ class Run {
     }
     buffer_.write(writer, "buffer.");
     write_rngs(writer, rng_, evaluation_rng_);
-    writer.add("counters", {6}, std::vector<std::int64_t>{step, episodes, gradient_steps, next_evaluation,
-                                                          optimizer_.steps(), loss_count});
-    writer.add("reals", {2}, std::vector<double>{clock.wall_seconds(), loss_sum});
+    writer.add("counters", {7}, std::vector<std::int64_t>{step, episodes, gradient_steps, next_evaluation,
+                                                          optimizer_.steps(), loss_count, prediction_count});
+    writer.add("reals", {4}, std::vector<double>{clock.wall_seconds(), loss_sum, distinct_predictions_sum,
+                                                 top_prediction_share_sum});
     writer.add("config", {4}, std::vector<std::int64_t>{config_.horizon, config_.buffer_capacity, config_.batch_size,
                                                         Policy::num_actions});
     writer.save(path);
@@ -162,7 +186,10 @@ class Run {
     const auto rngs = read_rngs(file);
     const auto counters = file.read_vector<std::int64_t>("counters");
     const auto reals = file.read_vector<double>("reals");
-    if (counters.size() != 6 || reals.size() != 2)
+    // Checkpoints from before the prediction statistics have 6 counters and 2 reals; their
+    // interval's statistics start from this resume.
+    const bool older = counters.size() == 6 && reals.size() == 2;
+    if (!older && (counters.size() != 7 || reals.size() != 4))
       throw Error(path.string() + ": malformed run state");
     file.require_all_consumed();
 
@@ -188,6 +215,9 @@ class Run {
     loss_count = counters[5];
     clock.seconds_before = reals[0];
     loss_sum = reals[1];
+    prediction_count = older ? 0 : counters[6];
+    distinct_predictions_sum = older ? 0.0 : reals[2];
+    top_prediction_share_sum = older ? 0.0 : reals[3];
   }
 
 
@@ -235,10 +265,15 @@ TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, 
 
   auto evaluate_now = [&] {
     const auto result = evaluate(env, policy, config.eval_episodes, config.horizon, run.evaluation_rng());
-    EvaluationEvent event{run.step, run.gradient_steps, result,
-                          run.loss_count ? run.loss_sum / double(run.loss_count) : 0.0, run.clock.wall_seconds(), Env::num_actions};
-    run.loss_sum = 0.0;
-    run.loss_count = 0;
+    EvaluationEvent event{run.step,
+                          run.gradient_steps,
+                          result,
+                          run.loss_count ? run.loss_sum / double(run.loss_count) : 0.0,
+                          run.clock.wall_seconds(),
+                          Env::num_actions,
+                          run.mean_distinct_predictions(),
+                          run.mean_top_prediction_share()};
+    run.begin_interval();
     run.next_evaluation = run.step + config.eval_every;
     last_success = result.success_ratio;
     notify_evaluation(observer, event, run);
@@ -284,6 +319,7 @@ TrainingSummary train(Env& env, Policy& policy, const Config& config, Rng& rng, 
         episode_loss += loss;
         run.loss_sum += loss;
         ++run.loss_count;
+        run.count_predictions(policy.batch_predictions());
       }
       episode_loss /= config.updates_per_episode;
       training_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();

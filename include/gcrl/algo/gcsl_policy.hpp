@@ -1,12 +1,14 @@
 // What GCSL needs of a policy: compile-time dimensions matching the environment, a
 // parameter arena (for the optimizer, target copies and checkpoints), a loss-and-gradient
-// step on a relabelled batch, and acting on one (observation, goal) at a time (and, to
-// check that the policy uses its goal, the same decision toward another goal).
+// step on a relabelled batch (and the actions it predicted there), and acting on one
+// (observation, goal) at a time (and, to check that the policy uses its goal, the same
+// decision toward another goal).
 #pragma once
 
 #include <concepts>
 
 #include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/core/predicted_actions.hpp"
 #include "gcrl/core/random.hpp"
 #include "gcrl/env/goal_env.hpp"
 #include "gcrl/core/action_mode.hpp"
@@ -25,6 +27,8 @@ concept GcslPolicy = requires(P policy, const P& const_policy, const typename P:
   { policy.parameters() } -> std::same_as<ParameterArena<typename P::Scalar>&>;
   { const_policy.parameters() } -> std::same_as<const ParameterArena<typename P::Scalar>&>;
   { policy.accumulate_gradients(batch) } -> std::convertible_to<double>;
+  // what that step predicted, for the training-side collapse statistics
+  { const_policy.batch_predictions() } -> std::convertible_to<const PredictedActions<P::num_actions>&>;
   { policy.reset_episode() };
   { policy.act(observation, goal, mode, rng) } -> std::same_as<int>;
   { policy.logits(observation, goal) };

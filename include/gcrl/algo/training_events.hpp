@@ -30,6 +30,10 @@ struct EvaluationEvent {
   double loss = 0.0;                // mean training loss since the previous evaluation (0 before any update)
   double wall_seconds = 0.0;
   int num_actions = 0;              // of the environment (0: unknown); the collapse check needs it
+  // Means over the gradient steps since the previous evaluation (0 before any update): the
+  // distinct actions each training batch's argmax predicted, and the most predicted one's share.
+  double batch_distinct_actions = 0.0;
+  double batch_top_action_share = 0.0;
 };
 
 struct TrainingSummary {

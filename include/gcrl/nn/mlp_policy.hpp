@@ -10,6 +10,7 @@
 #include "gcrl/core/error.hpp"
 #include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/core/predicted_actions.hpp"
 #include "gcrl/core/random.hpp"
 #include "gcrl/nn/batch_halves.hpp"
 #include "gcrl/nn/losses.hpp"
@@ -51,10 +52,15 @@ class MlpPolicy {
     train_input_.template leftCols<ObsDim>() = batch.observations;
     train_input_.template rightCols<GoalDim>() = batch.goals;
     const auto& logits = network_.forward(train_input_, train_workspace_);
+    predictions_.clear();
+    predictions_.add(logits);
     const S loss = softmax_cross_entropy<S, NumActions>(logits, batch.actions, train_workspace_.output_gradient());
     network_.backward(train_input_, train_workspace_, nullptr);
     return loss;
   }
+
+  // What the last accumulate_gradients predicted for its batch's rows.
+  const PredictedActions<NumActions>& batch_predictions() const { return predictions_; }
 
   void reset_episode() {}
 
@@ -90,6 +96,7 @@ class MlpPolicy {
   S accumulate_in_halves(const Batch& batch) {
     const int size = batch.size();
     S losses[2] = {S(0), S(0)};
+    PredictedActions<NumActions> predicted[2];
     halves_.run(arena_, network_, [&](int part, Network& network) noexcept {
       const int first = Halves::first_row(part, size), rows = Halves::row_count(part, size);
       Rows<S, input_dim>& input = part == 0 ? train_input_ : replica_input_;
@@ -98,12 +105,15 @@ class MlpPolicy {
       input.template leftCols<ObsDim>() = batch.observations.middleRows(first, rows);
       input.template rightCols<GoalDim>() = batch.goals.middleRows(first, rows);
       const auto& logits = network.forward(input, ws);
+      predicted[part].add(logits);
       const std::span<const int> actions(batch.actions.data() + first, std::size_t(rows));
       const S share = S(rows) / S(size);  // each half's mean, weighted into the batch mean
       losses[part] = share * softmax_cross_entropy<S, NumActions>(logits, actions, ws.output_gradient());
       ws.output_gradient() *= share;
       network.backward(input, ws, nullptr);
     });
+    predictions_ = predicted[0];
+    predictions_.add(predicted[1]);
     return losses[0] + losses[1];
   }
 
@@ -116,6 +126,7 @@ class MlpPolicy {
   Rows<S, input_dim> act_input_;
   typename Network::Workspace act_workspace_;
   Logits last_logits_;
+  PredictedActions<NumActions> predictions_;
 };
 
 // The report's GCSL MLP: 400 → 300 hidden units.

@@ -39,6 +39,7 @@ class TargetNetworkPolicy {
   double momentum() const { return momentum_; }
 
   auto accumulate_gradients(const Batch& batch) { return online_.accumulate_gradients(batch); }
+  const auto& batch_predictions() const { return online_.batch_predictions(); }
   void after_optimizer_step() { ema_update(target_.parameters(), online_.parameters(), momentum_); }
 
   // Only the online copy draws dropout masks (the target always acts in evaluation mode).

@@ -53,6 +53,7 @@
 #include "gcrl/core/error.hpp"
 #include "gcrl/core/goal_conditioned_batch.hpp"
 #include "gcrl/core/parameter_arena.hpp"
+#include "gcrl/core/predicted_actions.hpp"
 #include "gcrl/core/random.hpp"
 #include "gcrl/core/tensor.hpp"
 #include "gcrl/nn/attention_mask.hpp"
@@ -399,6 +400,10 @@ class TransformerPolicy {
     return select_action(logits(observation, goal), mode, rng);
   }
 
+  // What the last accumulate_gradients predicted for its batch's decoded rows (every action
+  // of each sample's stretch with full decoding, one action per sample otherwise).
+  const PredictedActions<num_actions>& batch_predictions() const { return predictions_; }
+
   // The last training forward's decoded tokens (N × D): what VICReg regularises.
   // (in the order of the length groups).
   const Rows<S, d_model>& decoded_tokens() const { return loss_.decoded; }
@@ -511,6 +516,8 @@ class TransformerPolicy {
   // The head and the losses over all decoded tokens; leaves dLoss/d decoded in ws.d_decoded.
   S loss_and_gradient(LossWorkspace& ws) {
     action_head.forward(ws.decoded, ws.logits);
+    predictions_.clear();
+    predictions_.add(ws.logits);
     S loss = softmax_cross_entropy<S, num_actions>(ws.logits, ws.targets, ws.d_logits);
     if constexpr (vicreg) {
       constexpr double ce_weight = 10.0;  // the report's λ (μ = 10, ν = 1 are VicRegConfig's defaults)
@@ -564,6 +571,7 @@ class TransformerPolicy {
   std::vector<Workspace> train_;  // one per length group
   GoalWorkspace train_goal_;
   LossWorkspace loss_;
+  PredictedActions<num_actions> predictions_;
   std::vector<int> visible_;
   LengthGroups length_groups_;
   std::vector<int> group_rows_;  // each group's first row in the loss workspace
